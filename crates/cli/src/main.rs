@@ -1,0 +1,4 @@
+//! The `fusiondepth` command-line tool.
+fn main() {
+    println!("fusiondepth: work in progress");
+}

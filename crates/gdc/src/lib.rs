@@ -1,0 +1,1 @@
+//! Graph-based depth correction (GDC).

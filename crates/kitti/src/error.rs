@@ -1,0 +1,82 @@
+//! The error type of the KITTI I/O crate.
+
+use std::path::PathBuf;
+
+/// Everything that can be wrong with KITTI-format input or output; each variant names the file.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum KittiError {
+    /// An operating-system error while reading or writing a file.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file involved.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file that must exist does not.
+    #[error("{}: missing {what}", .path.display())]
+    Missing {
+        /// The path that was looked for.
+        path: PathBuf,
+        /// What it should have been (e.g. "velodyne scan of frame 12").
+        what: String,
+    },
+    /// A line of a text file could not be parsed.
+    #[error("{}:{line}: {message}", .path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (0 when not line-specific).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A calibration key is absent.
+    #[error("{}: calibration key `{key}` is missing", .path.display())]
+    MissingKey {
+        /// The calibration file.
+        path: PathBuf,
+        /// The key that was looked for.
+        key: String,
+    },
+    /// A calibration key has the wrong number of values.
+    #[error("{}: key `{key}` has {found} values, expected {expected}", .path.display())]
+    CalibShape {
+        /// The calibration file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// Values found.
+        found: usize,
+        /// Values expected.
+        expected: usize,
+    },
+    /// A file's content is malformed (wrong length, bad header, corrupt image, ...).
+    #[error("{}: {message}", .path.display())]
+    Malformed {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl KittiError {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// A malformed-content error for `path`.
+    pub fn malformed(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::Malformed {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+}

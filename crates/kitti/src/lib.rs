@@ -1,0 +1,15 @@
+//! KITTI I/O for fusiondepth: the raw-data layout, calibration files, velodyne scans, images,
+//! OXTS poses, timestamps, split files and depth/point-cloud files.
+//!
+//! Every reader returns a [`KittiError`] naming the file and what is wrong with it; nothing here
+//! panics on user data. Every writer writes to a temporary file in the destination folder and
+//! renames it into place, so an interrupted run never leaves a half-written file behind.
+#![warn(missing_docs)]
+
+pub mod atomic;
+pub mod calib;
+pub mod error;
+pub mod velodyne;
+
+pub use calib::{Calibration, Camera, RectifiedCamera};
+pub use error::KittiError;

@@ -1,0 +1,1 @@
+//! Depth evaluation: KITTI Eigen and depth-completion metrics.
