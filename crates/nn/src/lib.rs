@@ -1,0 +1,2 @@
+//! FusionDepth networks on tch (libtorch).
+#![warn(missing_docs)]
