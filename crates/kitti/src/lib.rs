@@ -9,6 +9,9 @@
 pub mod atomic;
 pub mod calib;
 pub mod error;
+pub mod oxts;
+pub mod pointcloud_io;
+pub mod timestamps;
 pub mod velodyne;
 
 pub use calib::{Calibration, Camera, RectifiedCamera};
