@@ -1,0 +1,326 @@
+//! The assembled networks: DepthNet (encoders + fused decoder), PoseNet, RefineNet, and the
+//! bundle of all of them under their official checkpoint stems.
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Tensor};
+
+use crate::decoder::{DecoderConfig, DepthDecoder, DepthOut};
+use crate::pose::PoseNet;
+use crate::refine::{refine_maps, RatioWindow, RefineMaps};
+use crate::resnet::{Backbone, Features, ResnetEncoder};
+use crate::{NnError, PerScale};
+
+/// Where the LiDAR information enters the depth network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Fusion {
+    /// FusionDepth: a separate PDR encoder (`beam_encoder`), features summed at all 5 levels.
+    #[default]
+    Feature,
+    /// Monocular baseline: image encoder only.
+    ImageOnly,
+    /// Input level, raw LiDAR: RGB + sparse depth/100 as a 4-channel input (`--cat_4beam_to_color`).
+    InputSparse,
+    /// Input level, PDR: RGB + PDR as a 5-channel input (`--cat2start`).
+    InputPdr,
+    /// Output level: the PDR concatenated before the scale-0 disparity head (`--cat2end`).
+    Output,
+}
+
+impl Fusion {
+    /// conv1 input channels of the image encoder.
+    pub fn image_encoder_channels(self) -> i64 {
+        match self {
+            Fusion::InputSparse => 4,
+            Fusion::InputPdr => 5,
+            _ => 3,
+        }
+    }
+
+    /// True when the network needs the PDR as input.
+    pub fn needs_pdr(self) -> bool {
+        matches!(self, Fusion::Feature | Fusion::InputPdr | Fusion::Output)
+    }
+
+    /// True when the network needs the sparse LiDAR map as input.
+    pub fn needs_lidar(self) -> bool {
+        matches!(self, Fusion::InputSparse)
+    }
+}
+
+/// Which networks exist and how they are wired; enough to rebuild them from a checkpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Architecture {
+    /// ResNet-18 or -50 for every encoder.
+    pub backbone: Backbone,
+    /// Depth-network fusion mode.
+    pub fusion: Fusion,
+    /// Build PoseNet (training needs it; inference does not).
+    pub pose: bool,
+    /// PoseNet gets the PDR-pair encoder (`beam_encoder_pose`).
+    pub pose_pdr: bool,
+    /// Build the stage-2 RefineNet decoder (`refine2d_decoder`).
+    pub refine: bool,
+}
+
+impl Default for Architecture {
+    /// The official FusionDepth ResNet-18 setup with all networks.
+    fn default() -> Self {
+        Self {
+            backbone: Backbone::ResNet18,
+            fusion: Fusion::Feature,
+            pose: true,
+            pose_pdr: true,
+            refine: true,
+        }
+    }
+}
+
+/// Inputs of the depth network at scale 0 (`[B,C,H,W]`, H and W multiples of 32).
+#[derive(Debug, Clone, Copy)]
+pub struct DepthInput<'a> {
+    /// RGB in [0, 1], `[B,3,H,W]`.
+    pub color: &'a Tensor,
+    /// PDR `[B,2,H,W]` (depth in metres/100, confidence), for the modes that use it.
+    pub pdr: Option<&'a Tensor>,
+    /// Raw sparse LiDAR depth in metres/100 `[B,1,H,W]`, for [`Fusion::InputSparse`].
+    pub lidar_div100: Option<&'a Tensor>,
+}
+
+/// What DepthNet computed.
+#[derive(Debug)]
+pub struct DepthForward {
+    /// Image-encoder features (for input-level fusion: of the concatenated input).
+    pub image: Features,
+    /// PDR-encoder features ([`Fusion::Feature`] only).
+    pub pdr: Option<Features>,
+    /// The disparities.
+    pub out: DepthOut,
+}
+
+/// Stage-1 depth network: `encoder`, optional `beam_encoder` (PDR), `depth` decoder.
+#[derive(Debug)]
+pub struct DepthNet {
+    /// Stem `encoder`.
+    pub encoder: ResnetEncoder,
+    /// Stem `beam_encoder` ([`Fusion::Feature`] only).
+    pub pdr_encoder: Option<ResnetEncoder>,
+    /// Stem `depth`.
+    pub decoder: DepthDecoder,
+    fusion: Fusion,
+}
+
+fn check_shape(what: &str, t: &Tensor, want: &[i64]) -> Result<(), NnError> {
+    if t.size() != want {
+        return Err(NnError::InvalidInput(format!(
+            "{what} has shape {:?}, expected {want:?}",
+            t.size()
+        )));
+    }
+    Ok(())
+}
+
+impl DepthNet {
+    /// Builds the modules under `root / {encoder, beam_encoder, depth}`.
+    pub fn new(root: &nn::Path, backbone: Backbone, fusion: Fusion) -> Self {
+        let dec = if fusion == Fusion::Output {
+            DecoderConfig::DEPTH_OUTPUT_FUSION
+        } else {
+            DecoderConfig::DEPTH
+        };
+        Self {
+            encoder: ResnetEncoder::new(
+                &(root / "encoder"),
+                backbone,
+                fusion.image_encoder_channels(),
+            ),
+            pdr_encoder: (fusion == Fusion::Feature)
+                .then(|| ResnetEncoder::new(&(root / "beam_encoder"), backbone, 2)),
+            decoder: DepthDecoder::new(&(root / "depth"), backbone.channels(), dec),
+            fusion,
+        }
+    }
+
+    /// The fusion mode.
+    pub fn fusion(&self) -> Fusion {
+        self.fusion
+    }
+
+    fn validate(&self, input: &DepthInput) -> Result<(i64, i64, i64), NnError> {
+        let s = input.color.size();
+        if s.len() != 4 || s[1] != 3 {
+            return Err(NnError::InvalidInput(format!(
+                "color has shape {s:?}, expected [B,3,H,W]"
+            )));
+        }
+        let (b, h, w) = (s[0], s[2], s[3]);
+        if h % 32 != 0 || w % 32 != 0 {
+            return Err(NnError::InvalidInput(format!(
+                "input size {h}×{w} is not a multiple of 32 (the encoder downsamples 5 times)"
+            )));
+        }
+        if self.fusion.needs_pdr() {
+            let pdr = input.pdr.ok_or_else(|| {
+                NnError::InvalidInput(format!("{:?} fusion needs the PDR", self.fusion))
+            })?;
+            check_shape("PDR", pdr, &[b, 2, h, w])?;
+        }
+        if self.fusion.needs_lidar() {
+            let l = input.lidar_div100.ok_or_else(|| {
+                NnError::InvalidInput("input-level LiDAR fusion needs the sparse map".into())
+            })?;
+            check_shape("LiDAR map", l, &[b, 1, h, w])?;
+        }
+        Ok((b, h, w))
+    }
+
+    /// Encodes and decodes; `train` selects BatchNorm batch statistics.
+    pub fn forward_t(&self, input: &DepthInput, train: bool) -> Result<DepthForward, NnError> {
+        self.validate(input)?;
+        let pdr = input.pdr;
+        let image_in = match self.fusion {
+            Fusion::InputSparse => Tensor::cat(&[input.color, required(input.lidar_div100)?], 1),
+            Fusion::InputPdr => Tensor::cat(&[input.color, required(pdr)?], 1),
+            _ => input.color.shallow_clone(),
+        };
+        let image = self.encoder.forward_t(&image_in, train);
+        let pdr_features = match &self.pdr_encoder {
+            Some(enc) => Some(enc.forward_t(required(pdr)?, train)),
+            None => None,
+        };
+        let out = match &pdr_features {
+            Some(p) => self.decoder.forward(&image.fused_sum(p), None, None),
+            None if self.fusion == Fusion::Output => self.decoder.forward(&image, None, pdr),
+            None => self.decoder.forward(&image, None, None),
+        };
+        Ok(DepthForward {
+            image,
+            pdr: pdr_features,
+            out,
+        })
+    }
+
+    /// The decoder on image features alone (no PDR added): the refiner's initial depth with
+    /// the reference default `--refine_depthnet_with_beam false`.
+    pub fn decode_image_only(&self, image: &Features) -> DepthOut {
+        self.decoder.forward(image, None, None)
+    }
+}
+
+fn required(t: Option<&Tensor>) -> Result<&Tensor, NnError> {
+    t.ok_or_else(|| NnError::InvalidInput("missing input tensor".into()))
+}
+
+/// Stage-2 RefineNet decoder (stem `refine2d_decoder`), fed with the frozen stage-1 encoders.
+#[derive(Debug)]
+pub struct RefineNet {
+    /// The deep decoder.
+    pub decoder: DepthDecoder,
+}
+
+impl RefineNet {
+    /// Builds the decoder under `root / refine2d_decoder`.
+    pub fn new(root: &nn::Path, backbone: Backbone) -> Self {
+        Self {
+            decoder: DepthDecoder::new(
+                &(root / "refine2d_decoder"),
+                backbone.channels(),
+                DecoderConfig::REFINE2D,
+            ),
+        }
+    }
+
+    /// `fused`: image + PDR features; `maps`: the 6-channel maps per scale.
+    pub fn forward(&self, fused: &Features, maps: &PerScale<Tensor>) -> DepthOut {
+        self.decoder.forward(fused, Some(maps), None)
+    }
+}
+
+/// Stage-2 inputs (frame 0 only).
+#[derive(Debug, Clone, Copy)]
+pub struct RefineInput<'a> {
+    /// RGB `[B,3,H,W]`.
+    pub color: &'a Tensor,
+    /// PDR `[B,2,H,W]`.
+    pub pdr: &'a Tensor,
+    /// Sparse LiDAR in metres/100, `[B,1,H,W]`.
+    pub lidar_div100: &'a Tensor,
+    /// Inverse intrinsics per scale, `[B,4,4]` or `[4,4]`.
+    pub inv_k: &'a PerScale<Tensor>,
+}
+
+/// What the stage-2 forward computed.
+#[derive(Debug)]
+pub struct RefineForward {
+    /// The stage-1 decoder output used as the initial depth (image-only features).
+    pub initial: DepthOut,
+    /// The 6-channel maps.
+    pub maps: RefineMaps,
+    /// The refined disparities.
+    pub out: DepthOut,
+}
+
+/// Every network of a FusionDepth run, each under its official checkpoint stem.
+#[derive(Debug)]
+pub struct FusionNets {
+    /// The architecture they were built for.
+    pub arch: Architecture,
+    /// DepthNet.
+    pub depth: DepthNet,
+    /// PoseNet, when built.
+    pub pose: Option<PoseNet>,
+    /// RefineNet decoder, when built.
+    pub refine: Option<RefineNet>,
+}
+
+impl FusionNets {
+    /// Builds the networks `arch` asks for under `root`.
+    pub fn new(root: &nn::Path, arch: Architecture) -> Self {
+        Self {
+            arch,
+            depth: DepthNet::new(root, arch.backbone, arch.fusion),
+            pose: arch
+                .pose
+                .then(|| PoseNet::new(root, arch.backbone, arch.pose_pdr)),
+            refine: arch.refine.then(|| RefineNet::new(root, arch.backbone)),
+        }
+    }
+
+    /// The stage-2 forward as the reference refiner runs it: image-only initial disparity,
+    /// refine maps (window [`RatioWindow::GARG_192X640`]), fused features, refine decoder.
+    pub fn refine_t(&self, input: &RefineInput, train: bool) -> Result<RefineForward, NnError> {
+        let refine = self
+            .refine
+            .as_ref()
+            .ok_or_else(|| NnError::InvalidInput("these networks have no RefineNet".into()))?;
+        if self.arch.fusion != Fusion::Feature {
+            return Err(NnError::InvalidInput(
+                "RefineNet needs the feature-fusion DepthNet (image and PDR encoders)".into(),
+            ));
+        }
+        let fwd = self.depth.forward_t(
+            &DepthInput {
+                color: input.color,
+                pdr: Some(input.pdr),
+                lidar_div100: None,
+            },
+            train,
+        )?;
+        let initial = self.depth.decode_image_only(&fwd.image);
+        let maps = refine_maps(
+            &initial.disp[0],
+            input.lidar_div100,
+            input.pdr,
+            input.inv_k,
+            RatioWindow::GARG_192X640,
+        )?;
+        let pdr_features = fwd
+            .pdr
+            .as_ref()
+            .ok_or_else(|| NnError::InvalidInput("missing PDR features".into()))?;
+        let fused = fwd.image.fused_sum(pdr_features);
+        let out = refine.forward(&fused, &maps.maps);
+        Ok(RefineForward { initial, maps, out })
+    }
+}
