@@ -61,6 +61,20 @@ pub enum KittiError {
         /// What is wrong.
         message: String,
     },
+    /// A split-file line whose frame fails a check against the dataset (e.g. a missing file).
+    // Not `#[source]`: the message already includes the problem, and a chain printer (`{:#}`)
+    // would repeat it.
+    #[error("{}:{line}: `{entry}`: {problem}", .path.display())]
+    InSplit {
+        /// The split file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// The line's sample, as `<folder> <frame> <side>`.
+        entry: String,
+        /// What is wrong with it (usually [`KittiError::Missing`] naming the absent file).
+        problem: Box<KittiError>,
+    },
 }
 
 impl KittiError {

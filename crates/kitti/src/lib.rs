@@ -8,11 +8,21 @@
 
 pub mod atomic;
 pub mod calib;
+pub mod colormap;
+pub mod depth_io;
 pub mod error;
+pub mod image_io;
 pub mod oxts;
 pub mod pointcloud_io;
+pub mod raw;
+pub mod split;
 pub mod timestamps;
 pub mod velodyne;
 
 pub use calib::{Calibration, Camera, RectifiedCamera};
 pub use error::KittiError;
+pub use image_io::RgbImage;
+pub use oxts::OxtsPacket;
+pub use raw::{DriveId, FrameNeeds, FrameRef, ImageExt, ImagePolicy, KittiRaw, Sensor};
+pub use split::{Split, SplitEntry};
+pub use timestamps::{Timestamp, Timestamps};
