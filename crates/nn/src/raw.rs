@@ -201,6 +201,16 @@ pub fn gather_strided(
     if (last + 1).checked_mul(elem_bytes)? > storage.len() {
         return None;
     }
+    // Contiguous views (the usual case for state_dicts) are one slice copy.
+    let mut expected = 1usize;
+    let contiguous = shape.iter().zip(stride).rev().all(|(&n, &s)| {
+        let ok = n == 1 || s == expected;
+        expected *= n;
+        ok
+    });
+    if contiguous {
+        return Some(storage[offset * elem_bytes..(offset + numel) * elem_bytes].to_vec());
+    }
     let mut out = Vec::with_capacity(numel * elem_bytes);
     let mut index = vec![0usize; shape.len()];
     loop {

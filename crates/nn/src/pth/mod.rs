@@ -12,6 +12,7 @@ pub mod pickle;
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
+use std::rc::Rc;
 
 pub use pickle::{PickleError, StorageRef, TensorRef, Value};
 
@@ -167,14 +168,14 @@ fn read_zip(bytes: &[u8]) -> Result<PthFile, PthError> {
         record: pkl_name.clone(),
         source,
     })?;
-    let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut storages: HashMap<String, Rc<Vec<u8>>> = HashMap::new();
     materialise(value, |key| {
         if let Some(s) = storages.get(key) {
-            return Ok(Some(s.clone()));
+            return Ok(Some(Rc::clone(s)));
         }
-        let data = zip_record(&mut archive, &format!("{root}data/{key}"))?;
+        let data = zip_record(&mut archive, &format!("{root}data/{key}"))?.map(Rc::new);
         if let Some(d) = &data {
-            storages.insert(key.to_owned(), d.clone());
+            storages.insert(key.to_owned(), Rc::clone(d));
         }
         Ok(data)
     })
@@ -236,7 +237,7 @@ fn read_legacy(bytes: &[u8]) -> Result<PthFile, PthError> {
     collect_storages(&value, &mut |s: &StorageRef| {
         elem_bytes.insert(s.key.clone(), s.dtype.size_bytes());
     });
-    let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut storages: HashMap<String, Rc<Vec<u8>>> = HashMap::new();
     for key in keys {
         let head = bytes
             .get(pos..pos + 8)
@@ -250,10 +251,10 @@ fn read_legacy(bytes: &[u8]) -> Result<PthFile, PthError> {
             .checked_mul(elem)
             .filter(|n| pos + n <= bytes.len())
             .ok_or_else(|| PthError::LegacyHeader(format!("storage `{key}` is truncated")))?;
-        storages.insert(key, bytes[pos..pos + n].to_vec());
+        storages.insert(key, Rc::new(bytes[pos..pos + n].to_vec()));
         pos += n;
     }
-    materialise(value, |key| Ok(storages.get(key).cloned()))
+    materialise(value, |key| Ok(storages.get(key).map(Rc::clone)))
 }
 
 fn collect_storages(v: &Value, f: &mut impl FnMut(&StorageRef)) {
@@ -279,7 +280,7 @@ fn collect_storages(v: &Value, f: &mut impl FnMut(&StorageRef)) {
 
 fn materialise(
     value: Value,
-    mut storage: impl FnMut(&str) -> Result<Option<Vec<u8>>, PthError>,
+    mut storage: impl FnMut(&str) -> Result<Option<Rc<Vec<u8>>>, PthError>,
 ) -> Result<PthFile, PthError> {
     let entries = match value {
         Value::Dict(kv) => kv,

@@ -1,0 +1,208 @@
+//! The `.pth` reader on genuine PyTorch files: the fixture's `pose.pth`, and (when the project's
+//! torch Python is installed) files torch writes at test time in both container formats.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::*;
+use fd_nn::checkpoint::{read_safetensors, read_state_dict, OfficialFolder};
+use fd_nn::nets::DepthInput;
+use fd_nn::pth::{read_pth, PthEntry, Value};
+use fd_nn::raw::DType;
+use fd_nn::{Architecture, FusionModel};
+
+#[test]
+fn genuine_pose_pth_equals_the_bundle_and_reproduces_the_poses() {
+    let Some(dir) = fixture() else { return };
+    let pth = read_pth(&dir.join("pose.pth")).unwrap();
+    let keys: Vec<&str> = pth.entries.iter().map(|(k, _)| k.as_str()).collect();
+    let want_keys: Vec<String> = (0..4)
+        .flat_map(|n| [format!("net.{n}.weight"), format!("net.{n}.bias")])
+        .collect();
+    assert_eq!(keys, want_keys, "README §3 key order");
+    let (bundle, _) = read_safetensors(&dir.join(WEIGHTS)).unwrap();
+    for (k, t) in pth.tensors() {
+        assert_eq!(t.dtype, DType::F32, "{k}");
+        let b = &bundle
+            .iter()
+            .find(|(n, _)| *n == format!("pose.{k}"))
+            .unwrap()
+            .1;
+        assert_eq!(t.shape, b.shape, "{k}");
+        // f16 → f32 widening is exact, so the values must agree bit for bit.
+        assert_eq!(t.to_f64_vec(), b.to_f64_vec(), "{k}");
+    }
+
+    // The same poses with the decoder loaded from the genuine file.
+    let mut model = official_model(&dir);
+    let sd = read_state_dict(&dir.join("pose.pth")).unwrap();
+    assert_eq!(model.load_stem("pose", &sd).unwrap(), 8);
+    let x = inputs(&dir);
+    let want = eval_outputs(&dir);
+    let pose = model.nets.pose.as_ref().unwrap();
+    let [prev, cur, next] = &x.color;
+    let [pp, pc, pn] = &x.pdr;
+    let poses = tch::no_grad(|| pose.predict_t([prev, cur, next], Some([pp, pc, pn]), false));
+    for (tag, p) in [("m1", &poses.prev), ("p1", &poses.next)] {
+        assert_rel_to_max(
+            &format!("pose.pth axisangle.{tag}"),
+            &p.axisangle,
+            &want[&format!("pose.axisangle.{tag}")],
+            1e-4,
+        );
+        assert_rel_to_max(
+            &format!("pose.pth translation.{tag}"),
+            &p.translation,
+            &want[&format!("pose.translation.{tag}")],
+            1e-4,
+        );
+        assert_rel_to_max(
+            &format!("pose.pth cam_T_cam.{tag}"),
+            &p.src_from_cur,
+            &want[&format!("pose.cam_T_cam.{tag}")],
+            1e-4,
+        );
+    }
+}
+
+fn run_python(args: &[&str]) -> Option<()> {
+    let py = torch_python()?;
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/make_pth.py");
+    let out = Command::new(&py)
+        .arg("-W")
+        .arg("ignore")
+        .arg(&script)
+        .args(args)
+        .output()
+        .expect("running the torch Python");
+    assert!(
+        out.status.success(),
+        "{} failed: {}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(())
+}
+
+#[test]
+fn torch_written_files_round_trip_in_both_formats() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().to_str().unwrap();
+    if run_python(&["dtypes", out]).is_none() {
+        return;
+    }
+    let expected: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(tmp.path().join("expected.json")).unwrap()).unwrap();
+    let expected = expected.as_object().unwrap();
+    for file in ["zip.pth", "legacy.pth"] {
+        let pth = read_pth(&tmp.path().join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        let mut n = 0;
+        for (k, want) in expected {
+            let Some(PthEntry::Tensor(t)) = pth.get(k) else {
+                panic!("{file}: `{k}` missing or not a tensor")
+            };
+            let dtype = match want["dtype"].as_str().unwrap() {
+                "float32" => DType::F32,
+                "float16" => DType::F16,
+                "bfloat16" => DType::BF16,
+                "float64" => DType::F64,
+                "int64" => DType::I64,
+                "int32" => DType::I32,
+                "uint8" => DType::U8,
+                "bool" => DType::Bool,
+                other => panic!("unexpected dtype {other}"),
+            };
+            assert_eq!(t.dtype, dtype, "{file} {k}");
+            let shape: Vec<usize> = want["shape"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|d| d.as_u64().unwrap() as usize)
+                .collect();
+            assert_eq!(t.shape, shape, "{file} {k}");
+            let bytes: Vec<u8> = want["bytes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as u8)
+                .collect();
+            assert_eq!(t.data, bytes, "{file} {k}");
+            n += 1;
+        }
+        assert_eq!(n, 14);
+        assert_eq!(
+            pth.get("height"),
+            Some(&PthEntry::Other(Value::Int(96))),
+            "{file}"
+        );
+        assert_eq!(
+            pth.get("use_stereo"),
+            Some(&PthEntry::Other(Value::Bool(false))),
+            "{file}"
+        );
+        // Key order is the file's.
+        assert_eq!(pth.entries.first().map(|(k, _)| k.as_str()), Some("f32"));
+    }
+}
+
+#[test]
+fn official_pth_folder_loads_and_reproduces_the_fused_disparities() {
+    let Some(dir) = fixture() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let bundle = dir.join(WEIGHTS);
+    if run_python(&[
+        "official",
+        bundle.to_str().unwrap(),
+        tmp.path().to_str().unwrap(),
+    ])
+    .is_none()
+    {
+        return;
+    }
+    let (model, folder) = FusionModel::from_official_dir(tmp.path(), device()).unwrap();
+    assert_eq!(folder.arch, Architecture::default());
+    assert_eq!(folder.input_hw, Some([96, 320]));
+    let x = inputs(&dir);
+    let want = eval_outputs(&dir);
+    let fwd = tch::no_grad(|| {
+        model.nets.depth.forward_t(
+            &DepthInput {
+                color: &x.color[1],
+                pdr: Some(&x.pdr[1]),
+                lidar_div100: None,
+            },
+            false,
+        )
+    })
+    .unwrap();
+    for s in 0..4 {
+        let key = format!("disp_fused.s{s}");
+        assert_abs(
+            &format!("official .pth folder {key}"),
+            &fwd.out.disp[s],
+            &want[&key],
+            1e-5,
+        );
+    }
+    // A folder with a decoder but no encoder is refused, naming the file.
+    std::fs::remove_file(tmp.path().join("encoder.pth")).unwrap();
+    let err = OfficialFolder::read(tmp.path()).unwrap_err().to_string();
+    assert!(err.contains("encoder.pth"), "{err}");
+}
+
+#[test]
+fn corrupt_files_give_errors_naming_the_file() {
+    let Some(dir) = fixture() else { return };
+    let bytes = std::fs::read(dir.join("pose.pth")).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let cut = tmp.path().join("cut.pth");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let err = read_state_dict(&cut).unwrap_err();
+    assert!(err.to_string().contains("cut.pth"), "{err}");
+    let text = tmp.path().join("notes.pth");
+    std::fs::write(&text, b"not a checkpoint").unwrap();
+    let err = read_state_dict(&text).unwrap_err();
+    assert!(err.to_string().contains("notes.pth"), "{err}");
+}
