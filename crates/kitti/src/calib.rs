@@ -260,12 +260,22 @@ impl Calibration {
         for cam in Camera::ALL {
             let i = cam.index();
             let pk = format!("P_rect_{i:02}");
+            let sk = format!("S_rect_{i:02}");
             if !cam_to_cam.contains(&pk) {
+                continue;
+            }
+            if !cam_to_cam.contains(&sk) {
+                // Trimmed files (such as the reference fixture) carry P_rect_00 without
+                // S_rect_00; a camera nobody asks for must not make the whole file unreadable.
+                tracing::debug!(
+                    "{}: `{pk}` without `{sk}`; camera {i} left out",
+                    cam_to_cam.path().display()
+                );
                 continue;
             }
             cameras[i] = Some(RectifiedCamera {
                 p_rect: cam_to_cam.mat34(&pk)?,
-                size: cam_to_cam.size(&format!("S_rect_{i:02}"))?,
+                size: cam_to_cam.size(&sk)?,
             });
         }
         if cameras.iter().all(Option::is_none) {
@@ -289,7 +299,7 @@ impl Calibration {
             .as_ref()
             .ok_or_else(|| KittiError::MissingKey {
                 path: self.cam_to_cam_path.clone(),
-                key: format!("P_rect_{:02}", cam.index()),
+                key: format!("P_rect_{0:02}` / `S_rect_{0:02}", cam.index()),
             })
     }
 

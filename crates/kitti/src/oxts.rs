@@ -433,7 +433,13 @@ pub fn camera_poses(
         * calib.rect_from_cam0()
         * calib.cam0_from_velo
         * velo_from_imu;
-    let imu_from_cam = rigid_inverse(&cam_from_imu);
+    // A general inverse: the rotations of calibration files are rounded, not orthonormal.
+    let imu_from_cam = cam_from_imu.try_inverse().ok_or_else(|| {
+        KittiError::malformed(
+            &calib.cam_to_cam_path,
+            "camera-from-IMU transform of the calibration is singular",
+        )
+    })?;
     Ok(imu0_from_imu
         .iter()
         .map(|p| cam_from_imu * p * imu_from_cam)
