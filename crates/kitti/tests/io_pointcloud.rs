@@ -260,3 +260,21 @@ fn fixture_scan_round_trip() {
         assert!(dist <= 0.7072 * z / fx + 1e-4, "{dist} m at {z} m");
     }
 }
+
+/// The reference fixture's `calib_cam_to_cam.txt` has `P_rect_00` but no `S_rect_00`: the file
+/// must still load, and only asking for camera 0 fails, naming both keys.
+#[test]
+fn trimmed_calibration_without_s_rect_00_loads() {
+    let text = format!(
+        "{C2C}P_rect_00: 7.215377e+02 0 6.095593e+02 0 0 7.215377e+02 1.728540e+02 0 0 0 1 0\n"
+    );
+    let c2c = CalibFile::parse(Path::new("calib_cam_to_cam.txt"), &text).unwrap();
+    let v2c = CalibFile::parse(Path::new("calib_velo_to_cam.txt"), V2C).unwrap();
+    let calib = Calibration::from_parsed(&c2c, &v2c, None).unwrap();
+    assert!(calib.camera(Camera::Left).is_ok());
+    let e = calib.camera(Camera::Gray0).unwrap_err().to_string();
+    assert!(
+        e.contains("calib_cam_to_cam.txt") && e.contains("S_rect_00"),
+        "{e}"
+    );
+}
