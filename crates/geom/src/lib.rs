@@ -5,11 +5,13 @@
 //! - **cam0 / rect**: x right, y down, z forward, metres; `rect` is after `R_rect_00`, the frame
 //!   `P_rect_0X` projects from.
 //! - **image**: pixel column `u` (right), row `v` (down); pixel (r, c) of a map covers the unit square
-//!   whose centre is at (u, v) = (c, r) for the official (monodepth2) conventions.
+//!   whose centre is at (u, v) = (c, r) for the official (monodepth2) conventions. Exception: the
+//!   official LiDAR projection (KITTI devkit rule, [`PixelConvention::KittiDevkit`], the default)
+//!   puts pixel (r, c) at (u, v) = (c + 1, r + 1); see [`projection`].
 //!
 //! LiDAR pre-processing, in pipeline order: [`sparsify`] (64 → 4 beams), [`projection`] (scan →
-//! native-resolution sparse depth), [`lidar_map`] (→ network resolution, pad-and-pool or aligned),
-//! [`pdr`] (→ the 2-channel Pseudo Dense Representation).
+//! native-resolution sparse depth), [`mod@lidar_map`] (→ network resolution, pad-and-pool or aligned),
+//! [`mod@pdr`] (→ the 2-channel Pseudo Dense Representation).
 #![warn(missing_docs)]
 
 pub mod cloud;

@@ -10,9 +10,8 @@
 //!   pixel-aligned with the image (for 1242×375 up to ±9.5 px at the left/right edges and 4.5 px at
 //!   the top). The official checkpoints were trained on this.
 //! - [`LidarAlignment::Aligned`]: the points are projected straight into the resized image with
-//!   the same per-axis stretch as the RGB (see
-//!   [`project_velodyne_scaled`](crate::projection::project_velodyne_scaled)), so the map lines
-//!   up with the network image; several points in one pixel keep the **nearest**.
+//!   the same per-axis stretch as the RGB (see [`project_velodyne_scaled`]), so the map lines up
+//!   with the network image; several points in one pixel keep the **nearest**.
 //!
 //! Values stay in metres; the network channel is metres/100
 //! ([`SparseDepth::to_depth_map_div100`]). A flipped sample uses the mirrored map
