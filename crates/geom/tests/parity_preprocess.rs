@@ -196,8 +196,7 @@ fn projection_matches_generate_depth_map() {
     );
     assert_sparse_eq(&z3, idx3, val3, tol, "cam3 z");
 
-    // fd-kitti's `image_from_velo` (nalgebra product, no FMA) differs in the last bit of some
-    // entries: identical pixel sets, depths within a few ulps.
+    // fd-kitti's `image_from_velo` composes in the same (numpy) order: bit-exact too.
     for (cam, idx, val) in [
         (
             Camera::Left,
@@ -208,13 +207,7 @@ fn projection_matches_generate_depth_map() {
     ] {
         let m = fx.calib.image_from_velo(cam).unwrap();
         let s = project_velodyne(&scan, &m, NATIVE, &opts(DepthKind::CameraZ));
-        assert_sparse_eq(
-            &s,
-            idx,
-            val,
-            1e-12,
-            &format!("{cam:?} z via fd-kitti matrix"),
-        );
+        assert_sparse_eq(&s, idx, val, 0.0, &format!("{cam:?} z via fd-kitti matrix"));
     }
 }
 

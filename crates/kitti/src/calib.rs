@@ -309,10 +309,15 @@ impl Calibration {
     }
 
     /// `P_rect_0X · R_rect_00 · [R|T]`: velodyne points → homogeneous pixels of `cam`, exactly
-    /// the matrix monodepth2's `generate_depth_map` builds.
+    /// the matrix monodepth2's `generate_depth_map` builds, composed in numpy's (fused
+    /// multiply-add) order so projected depths match the official ones bit for bit.
     pub fn image_from_velo(&self, cam: Camera) -> Result<Matrix3x4<f64>, KittiError> {
         let c = self.camera(cam)?;
-        Ok(c.p_rect * self.rect_from_cam0() * self.cam0_from_velo)
+        Ok(fd_geom::projection::compose_image_from_velo(
+            &c.p_rect,
+            &self.rect_from_cam0(),
+            &self.cam0_from_velo,
+        ))
     }
 
     /// Writes `calib_cam_to_cam.txt`, `calib_velo_to_cam.txt` (and `calib_imu_to_velo.txt` when

@@ -1,0 +1,218 @@
+//! `fusiondepth demo`: the pipeline end to end on a built-in synthetic drive.
+//!
+//! Generates a KITTI-format drive, samples 4 beams from its 64-beam scans, builds the network
+//! inputs (LiDAR map, PDR) and the official GT, and evaluates the depth estimators available
+//! without a trained network — a ground-plane prior and that prior corrected by GDC with the 4
+//! beams — writing depth/error images and a metrics table. (Stage-1/2 networks join this table
+//! once training lands.)
+
+use crate::args::{
+    BeamPreset, DemoArgs, DepthKindArg, GtFormat, PdrArgs, PdrModeArg, PixelArg, SparsifyArgs,
+    SplitArgs,
+};
+use anyhow::{Context, Result};
+use fd_geom::projection::project_velodyne;
+use fd_geom::DepthMap;
+use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
+use fd_kitti::{Camera, KittiRaw};
+use fd_metrics::{
+    eigen_metrics, format_table, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling, TableStyle,
+};
+use rayon::prelude::*;
+use std::path::Path;
+
+/// Camera height above the road assumed by the ground-plane prior (KITTI's mount), metres.
+const PRIOR_CAMERA_HEIGHT_M: f32 = 1.65;
+
+/// A depth prior with no learning: every pixel below the horizon sees a flat road
+/// (z = fy·h / (v − cy)), everything else is at 80 m.
+fn ground_plane_prior(size: fd_geom::ImageSize, fy: f32, cy: f32) -> DepthMap {
+    let mut d = DepthMap::zeros(size);
+    for row in 0..size.height {
+        let dv = row as f32 - cy;
+        let z = if dv > 0.0 {
+            (fy * PRIOR_CAMERA_HEIGHT_M / dv).min(80.0)
+        } else {
+            80.0
+        };
+        for col in 0..size.width {
+            d.set(row, col, z);
+        }
+    }
+    d
+}
+
+/// One evaluated estimator: its per-image metrics (median-scaled and metric) and images.
+struct Row {
+    label: &'static str,
+    median: MetricsAccumulator<EigenMetrics>,
+    metric: MetricsAccumulator<EigenMetrics>,
+}
+
+/// Runs the demo.
+pub fn run(args: DemoArgs) -> Result<()> {
+    let out = &args.out;
+    let data = out.join("kitti");
+    let cfg = fd_synth::SynthConfig {
+        frames: args.frames,
+        seed: args.seed,
+        ..Default::default()
+    };
+    eprintln!(
+        "[1/5] generating a {}-frame synthetic drive in {}",
+        cfg.frames,
+        data.display()
+    );
+    let drive = super::synth::generate(&cfg, &data)?;
+    let test_split = drive.split_dir.join("test_files.txt");
+    let split_args = SplitArgs {
+        data: data.clone(),
+        split: test_split.clone(),
+    };
+
+    eprintln!("[2/5] sampling 4 beams (rows 2,7,12,16) from the 64-beam scans");
+    for name in ["train_files.txt", "val_files.txt", "test_files.txt"] {
+        super::sparsify::run(SparsifyArgs {
+            split: SplitArgs {
+                data: data.clone(),
+                split: drive.split_dir.join(name),
+            },
+            beams: BeamPreset::Fusiondepth,
+            rows: None,
+            random: None,
+            seed: 0,
+            out_folder: "4beam".into(),
+        })?;
+    }
+
+    eprintln!("[3/5] building PDRs (640x192, official stencil) of the test frames");
+    super::pdr::run(PdrArgs {
+        split: split_args.clone(),
+        lidar_folder: "4beam".into(),
+        mode: PdrModeArg::Stencil,
+        radius: 2.0,
+        net_size: "640x192".into(),
+        alignment: crate::args::AlignmentArg::Pad,
+        flip: false,
+        out: out.join("pdr"),
+    })?;
+
+    eprintln!("[4/5] exporting the official GT (64 beams, velodyne x, devkit pixels)");
+    super::export_gt::run(crate::args::ExportGtArgs {
+        split: split_args.clone(),
+        depth: DepthKindArg::VeloX,
+        pixel: PixelArg::Devkit,
+        left_camera_only: true,
+        format: GtFormat::Npy,
+        out: out.join("gt"),
+    })?;
+
+    eprintln!("[5/5] evaluating: ground-plane prior, prior + GDC (4 beams)");
+    let rows = evaluate(&data, &test_split, out)?;
+    let mut table = String::from(
+        "Eigen metrics on the synthetic test frames (Garg crop, depth in (1e-3, 80) m)\n\n",
+    );
+    let median: Vec<(&str, EigenMetrics)> = rows
+        .iter()
+        .filter_map(|r| r.median.summary().map(|s| (r.label, s.mean)))
+        .collect();
+    let metric: Vec<(&str, EigenMetrics)> = rows
+        .iter()
+        .filter_map(|r| r.metric.summary().map(|s| (r.label, s.mean)))
+        .collect();
+    table.push_str("Per-image median scaling to GT (the paper's protocol):\n\n");
+    table.push_str(&format_table(&median, TableStyle::Markdown));
+    table.push_str("\nMetric (no GT scaling):\n\n");
+    table.push_str(&format_table(&metric, TableStyle::Markdown));
+    println!("{table}");
+    fd_kitti::atomic::write_bytes_atomic(&out.join("metrics.md"), table.as_bytes())?;
+    println!(
+        "images: {0}/images (depth, error), {0}/pdr, GT: {0}/gt, drive: {1}",
+        out.display(),
+        data.display()
+    );
+    Ok(())
+}
+
+/// Evaluates the estimators over the split and writes images of the first frames.
+fn evaluate(data: &Path, split_path: &Path, out: &Path) -> Result<Vec<Row>> {
+    let raw = KittiRaw::new(data);
+    let split = fd_kitti::split::read_split(split_path)?;
+    let frames: Vec<_> = split.frames().cloned().collect();
+    let images = out.join("images");
+    let params = fd_gdc::GdcParams::fusiondepth_beams();
+    let results: Vec<Result<(DepthMap, DepthMap, DepthMap)>> = frames
+        .par_iter()
+        .map(|frame| -> Result<(DepthMap, DepthMap, DepthMap)> {
+            let calib = raw.calibration(frame.drive.date())?;
+            let cam = calib.camera(Camera::Left)?;
+            let image_from_velo = calib.image_from_velo(Camera::Left)?;
+            let opts = super::projection_options(DepthKindArg::VeloX, PixelArg::Devkit);
+            let gt = project_velodyne(
+                &super::read_lidar(&raw, frame, "velodyne_points")?,
+                &image_from_velo,
+                cam.size,
+                &opts,
+            )
+            .to_depth_map();
+            let lidar4 = project_velodyne(
+                &super::read_lidar(&raw, frame, "4beam")?,
+                &image_from_velo,
+                cam.size,
+                &opts,
+            )
+            .to_depth_map();
+            let [fy, cy] = [cam.p_rect[(1, 1)] as f32, cam.p_rect[(1, 2)] as f32];
+            let prior = ground_plane_prior(cam.size, fy, cy);
+            let gdc_calib = fd_gdc::GdcCalib::from_matrix(&cam.p_rect)?;
+            let corrected = fd_gdc::correct(&prior, &lidar4, &gdc_calib, &params)
+                .with_context(|| format!("GDC on {}", super::frame_label(frame)))?
+                .depth_m;
+            Ok((gt, prior, corrected))
+        })
+        .collect();
+    let mut rows = vec![
+        Row {
+            label: "ground-plane prior",
+            median: MetricsAccumulator::new(),
+            metric: MetricsAccumulator::new(),
+        },
+        Row {
+            label: "prior + GDC (4 beams)",
+            median: MetricsAccumulator::new(),
+            metric: MetricsAccumulator::new(),
+        },
+    ];
+    for (i, (frame, r)) in frames.iter().zip(results).enumerate() {
+        let (gt, prior, corrected) = r?;
+        let id = super::frame_label(frame);
+        for (row, pred) in rows.iter_mut().zip([&prior, &corrected]) {
+            let med = EigenConfig::default();
+            let met = EigenConfig {
+                scaling: Scaling::None,
+                ..Default::default()
+            };
+            row.median
+                .push(id.clone(), eigen_metrics(pred, &gt, None, &med)?);
+            row.metric
+                .push(id.clone(), eigen_metrics(pred, &gt, None, &met)?);
+        }
+        if i < 3 {
+            let opts = ColorizeOptions::default();
+            write_colormap_png(&images.join(format!("{i:06}_prior.png")), &prior, &opts)?;
+            write_colormap_png(
+                &images.join(format!("{i:06}_prior_gdc.png")),
+                &corrected,
+                &opts,
+            )?;
+            let err = colorize_error(&corrected, &gt, &ErrorMapOptions::default())?;
+            fd_kitti::image_io::write_png(
+                &images.join(format!("{i:06}_prior_gdc_error.png")),
+                &err,
+            )?;
+            let rgb = raw.read_image(frame)?;
+            fd_kitti::image_io::write_png(&images.join(format!("{i:06}_rgb.png")), &rgb)?;
+        }
+    }
+    Ok(rows)
+}

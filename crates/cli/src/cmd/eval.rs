@@ -1,0 +1,201 @@
+//! `fusiondepth eval`: metrics of predicted depth files against GT files (same names), with the
+//! official Eigen protocol (Garg crop, per-image median scaling by default) or the completion
+//! metrics, and colour images of the first few frames.
+
+use crate::args::{CropArg, EvalArgs, PredKind, ScalingArg};
+use anyhow::{Context, Result};
+use fd_geom::DepthMap;
+use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
+use fd_metrics::{
+    completion_metrics, eigen_metrics, format_table, resize_bilinear_cv2, CompletionConfig,
+    CompletionMetrics, CropRule, EigenConfig, EigenMetrics, EvalReport, MetricSet,
+    MetricsAccumulator, Scaling, TableStyle,
+};
+use std::path::{Path, PathBuf};
+
+/// The depth/prediction files of a folder: `<stem>.npy` or `<stem>.png`, sorted by stem;
+/// colour images (`*_color.png`, `*_pdr.png`, ...) are skipped.
+pub(crate) fn depth_files(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    let rd = std::fs::read_dir(dir).with_context(|| format!("reading folder {}", dir.display()))?;
+    let mut out = Vec::new();
+    for entry in rd {
+        let path = entry
+            .with_context(|| format!("reading folder {}", dir.display()))?
+            .path();
+        let (Some(stem), Some(ext)) = (
+            path.file_stem().and_then(|s| s.to_str()),
+            path.extension().and_then(|s| s.to_str()),
+        ) else {
+            continue;
+        };
+        if (ext == "npy" || ext == "png") && !stem.contains('_') && !stem.starts_with('.') {
+            out.push((stem.to_string(), path.clone()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The file for `stem` in `dir` (`.npy` preferred over `.png`).
+fn find(dir: &Path, stem: &str) -> Result<PathBuf> {
+    for ext in ["npy", "png"] {
+        let p = dir.join(format!("{stem}.{ext}"));
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    anyhow::bail!(
+        "{}: no prediction `{stem}.npy` or `{stem}.png` for GT `{stem}`",
+        dir.display()
+    )
+}
+
+/// A prediction as metric depth at the GT size. Disparities are resized as disparities
+/// (cv2 bilinear) and inverted, as the official script does; depths at another size are
+/// resized the same way through their inverse.
+pub(crate) fn prediction_at(
+    pred: DepthMap,
+    kind: PredKind,
+    scale: f32,
+    gt: &DepthMap,
+) -> Result<DepthMap> {
+    let disp = match kind {
+        PredKind::Disparity => pred,
+        PredKind::Depth if pred.size() == gt.size() => return Ok(pred.scaled(scale)),
+        PredKind::Depth => {
+            let inv: Vec<f32> = pred
+                .as_slice()
+                .iter()
+                .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
+                .collect();
+            DepthMap::from_vec(pred.size(), inv)?
+        }
+    };
+    let disp = if disp.size() == gt.size() {
+        disp
+    } else {
+        resize_bilinear_cv2(&disp, gt.size())?
+    };
+    let depth: Vec<f32> = disp
+        .as_slice()
+        .iter()
+        .map(|&v| if v > 0.0 { scale / v } else { 0.0 })
+        .collect();
+    Ok(DepthMap::from_vec(gt.size(), depth)?)
+}
+
+/// Evaluates the folder pair and prints the table.
+pub fn run(args: EvalArgs) -> Result<()> {
+    let gts = depth_files(&args.gt)?;
+    anyhow::ensure!(
+        !gts.is_empty(),
+        "{}: no GT files (`<index>.npy|png`)",
+        args.gt.display()
+    );
+    if args.scaling == ScalingArg::Lidar {
+        anyhow::ensure!(args.lidar.is_some(), "--scaling lidar needs --lidar DIR");
+    }
+    if let Some(dir) = &args.images {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let crop = match args.crop {
+        CropArg::Garg => CropRule::Garg,
+        CropArg::Eigen => CropRule::Eigen,
+        CropArg::None => CropRule::None,
+    };
+    let eigen_cfg = EigenConfig {
+        crop,
+        scaling: match args.scaling {
+            ScalingArg::Median => Scaling::MedianGt,
+            ScalingArg::None => Scaling::None,
+            ScalingArg::Lidar => Scaling::MedianLidar,
+        },
+        ..Default::default()
+    };
+    let completion_cfg = CompletionConfig {
+        median_scaling: args.scaling == ScalingArg::Median,
+        ..Default::default()
+    };
+    anyhow::ensure!(
+        !(args.completion && args.scaling == ScalingArg::Lidar),
+        "completion evaluation supports --scaling median or none"
+    );
+    let mut eigen_acc = MetricsAccumulator::<EigenMetrics>::new();
+    let mut completion_acc = MetricsAccumulator::<CompletionMetrics>::new();
+    let pb = crate::progress::bar(gts.len() as u64, "images");
+    for (i, (stem, gt_path)) in gts.iter().enumerate() {
+        let gt = fd_kitti::depth_io::read_depth(gt_path)?;
+        let pred_path = find(&args.pred, stem)?;
+        let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
+        let pred = prediction_at(pred, args.pred_kind, args.pred_scale, &gt)
+            .with_context(|| format!("prediction {}", pred_path.display()))?;
+        let lidar = match &args.lidar {
+            Some(dir) if args.scaling == ScalingArg::Lidar => {
+                let p = find(dir, stem)?;
+                Some(fd_kitti::depth_io::read_depth(&p)?)
+            }
+            _ => None,
+        };
+        let ctx = || {
+            format!(
+                "evaluating {} against {}",
+                pred_path.display(),
+                gt_path.display()
+            )
+        };
+        let ratio = if args.completion {
+            let e = completion_metrics(&pred, &gt, &completion_cfg).with_context(ctx)?;
+            completion_acc.push(stem.clone(), e);
+            e.ratio
+        } else {
+            let e = eigen_metrics(&pred, &gt, lidar.as_ref(), &eigen_cfg).with_context(ctx)?;
+            eigen_acc.push(stem.clone(), e);
+            e.ratio
+        };
+        if let Some(dir) = &args.images {
+            if i < args.num_images {
+                write_images(dir, stem, &pred.scaled(ratio), &gt)?;
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let (table, json) = if args.completion {
+        report(&completion_acc, completion_cfg, "completion")?
+    } else {
+        report(&eigen_acc, eigen_cfg, "eigen")?
+    };
+    println!("{table}");
+    if let Some(path) = &args.json {
+        fd_kitti::atomic::write_bytes_atomic(path, json.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// The printed table and the JSON report of an accumulator.
+fn report<C: serde::Serialize, M: MetricSet + serde::Serialize>(
+    acc: &MetricsAccumulator<M>,
+    cfg: C,
+    label: &str,
+) -> Result<(String, String)> {
+    let summary = acc
+        .summary()
+        .ok_or_else(|| anyhow::anyhow!("no image could be evaluated"))?;
+    let mut table = format_table(&[(label, summary.mean)], TableStyle::Markdown);
+    table.push_str(&format!(
+        "\n{} images; scale ratio median {:.3}, std/median {:.3}",
+        summary.images, summary.ratio_median, summary.ratio_std_over_median
+    ));
+    let json = EvalReport::new(cfg, acc).to_json()?;
+    Ok((table, json))
+}
+
+/// Colour images of one evaluated frame: prediction, GT (sparse), error.
+fn write_images(dir: &Path, stem: &str, pred_m: &DepthMap, gt_m: &DepthMap) -> Result<()> {
+    let opts = ColorizeOptions::default();
+    write_colormap_png(&dir.join(format!("{stem}_pred.png")), pred_m, &opts)?;
+    write_colormap_png(&dir.join(format!("{stem}_gt.png")), gt_m, &opts)?;
+    let err = colorize_error(pred_m, gt_m, &ErrorMapOptions::default())?;
+    fd_kitti::image_io::write_png(&dir.join(format!("{stem}_error.png")), &err)?;
+    Ok(())
+}
