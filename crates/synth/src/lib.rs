@@ -33,6 +33,7 @@ pub use scene::{RenderedView, Scene};
 
 use fd_geom::{DepthMap, ImageSize};
 use fd_kitti::atomic::{write_atomic, write_bytes_atomic};
+use fd_kitti::timestamps::{write_timestamps, Timestamp};
 use fd_kitti::{Calibration, Camera, KittiError};
 use nalgebra::Matrix4;
 use std::path::{Path, PathBuf};
@@ -239,8 +240,8 @@ pub fn generate_drive(
         drive_dir.display()
     );
 
-    let records = oxts::oxts_records(&scene);
-    for (frame, record) in records.iter().enumerate() {
+    let packets = oxts::oxts_packets(&scene);
+    for (frame, packet) in packets.iter().enumerate() {
         for cam in [Camera::Left, Camera::Right] {
             let view = scene.render_frame(frame, cam)?;
             write_png(&result.image_path(cam, frame), &view.rgb, view.size())?;
@@ -248,33 +249,34 @@ pub fn generate_drive(
         }
         let cloud = scene.lidar_scan(frame)?;
         fd_kitti::velodyne::write_bin(&result.velodyne_path(frame), &cloud)?;
-        write_lines(&result.oxts_path(frame), &[record.to_line()])?;
+        fd_kitti::oxts::write_oxts(&result.oxts_path(frame), packet)?;
         progress(frame + 1, cfg.frames);
     }
 
-    let stamps = |offset_ns: i64| -> Vec<String> {
-        (0..cfg.frames as u64)
-            .map(|k| {
-                let ns = (k * 100_000_000 + 50_000_000) as i64 + offset_ns;
-                oxts::timestamp_line(&cfg.date, ns.max(0) as u64)
-            })
-            .collect()
-    };
+    // 10 Hz from 13:02:25 of the configured day; the velodyne sweep spans ±50 ms around it.
+    let start = Timestamp::parse(&format!("{} 13:02:25", cfg.date.replace('_', "-")))
+        .map_err(|e| SynthError::Config(format!("date `{}`: {e}", cfg.date)))?;
+    let seconds: Vec<f64> = (0..cfg.frames)
+        .map(|k| k as f64 * oxts::FRAME_PERIOD_S)
+        .collect();
     for folder in ["image_02", "image_03", "oxts", "velodyne_points"] {
-        write_lines(&drive_dir.join(folder).join("timestamps.txt"), &stamps(0))?;
+        write_timestamps(
+            &drive_dir.join(folder).join("timestamps.txt"),
+            &seconds,
+            &start,
+        )?;
     }
-    write_lines(
-        &drive_dir.join("velodyne_points/timestamps_start.txt"),
-        &stamps(-50_000_000),
-    )?;
-    write_lines(
-        &drive_dir.join("velodyne_points/timestamps_end.txt"),
-        &stamps(50_000_000),
-    )?;
-    write_bytes_atomic(
-        &drive_dir.join("oxts/dataformat.txt"),
-        oxts::DATAFORMAT.as_bytes(),
-    )?;
+    for (name, shift_s) in [
+        ("timestamps_start.txt", -0.05),
+        ("timestamps_end.txt", 0.05),
+    ] {
+        write_timestamps(
+            &drive_dir.join("velodyne_points").join(name),
+            &seconds,
+            &start.plus_seconds(shift_s),
+        )?;
+    }
+    fd_kitti::oxts::write_dataformat(&drive_dir.join("oxts"))?;
 
     let poses: Vec<String> = (0..cfg.frames)
         .map(|k| scene.first_cam2_from_cam2(k).map(|m| pose_line(&m)))

@@ -996,3 +996,90 @@ impl Scene {
         Ok(PointCloud::new(rings.into_iter().flatten().collect()))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_scene() -> Scene {
+        Scene::new(&SynthConfig {
+            frames: 8,
+            width: 160,
+            height: 48,
+            ..SynthConfig::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn ground_rows_have_the_pinhole_depth_of_their_pixel_centre() {
+        // Camera 2 is level at 1.65 m, so the ground seen in row r is at z = 1.65·fy/(r − cy),
+        // with row r's centre at v = r exactly.
+        let scene = small_scene();
+        let cam = scene.camera(Camera::Left);
+        let pose = scene.scene_from_camera(0, Camera::Left).unwrap();
+        let depth = scene.render_depth(&pose, &cam);
+        let c = cam.cx.round() as usize;
+        let mut checked = 0;
+        for r in (cam.cy.ceil() as usize + 3)..cam.size.height {
+            let expected = GROUND_Y_M * cam.fy / (r as f64 - cam.cy);
+            if expected > 15.0 {
+                // Far enough for the curving road to bring other lanes into the line of sight.
+                continue;
+            }
+            let got = f64::from(depth.get(r, c));
+            assert!(
+                (got - expected).abs() <= 1e-6 * expected,
+                "row {r}: {got} vs {expected}"
+            );
+            checked += 1;
+        }
+        assert!(checked > 10);
+        // Colour rendering reports the same depth.
+        let view = scene.render(&pose, &cam);
+        assert_eq!(view.depth_m, depth);
+        assert!(
+            view.depth_m.count_valid() < view.depth_m.size().area(),
+            "some sky"
+        );
+    }
+
+    #[test]
+    fn scans_cover_all_around_within_range() {
+        let scene = small_scene();
+        let scan = scene.lidar_scan(2).unwrap();
+        let n_rays = 64 * (360.0f64 / scene.config().lidar_azimuth_step_deg).round() as usize;
+        assert!(
+            scan.len() > n_rays / 2 && scan.len() <= n_rays,
+            "{}",
+            scan.len()
+        );
+        let mut quadrants = [0usize; 4];
+        for p in &scan.points {
+            let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            assert!(r <= 120.0 && r > 0.5, "{r}");
+            let q = (f64::from(p[1]).atan2(f64::from(p[0])) + PI) / (PI / 2.0);
+            quadrants[(q as usize).min(3)] += 1;
+            assert!((0.0..=1.0).contains(&p[3]));
+        }
+        assert!(
+            quadrants.iter().all(|&q| q > scan.len() / 8),
+            "{quadrants:?}"
+        );
+        assert!(matches!(
+            scene.lidar_scan(8),
+            Err(SynthError::FrameOutOfRange {
+                frame: 8,
+                frames: 8
+            })
+        ));
+    }
+
+    #[test]
+    fn hdl64_beams_span_plus_2_to_minus_24_8_degrees() {
+        let e = hdl64_elevations_deg();
+        assert_eq!(e.len(), 64);
+        assert!((e[0] - 2.0).abs() < 1e-12 && (e[63] + 24.8).abs() < 1e-9);
+        assert!(e.windows(2).all(|w| w[0] > w[1]));
+    }
+}

@@ -1,8 +1,9 @@
 //! End-to-end checks of a small generated drive, read back only through the written files.
 
+use fd_geom::projection::{project_velodyne, DepthKind, PixelConvention, ProjectionOptions};
 use fd_kitti::{Calibration, Camera};
 use fd_synth::{generate_drive, SynthConfig, SynthDrive};
-use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
+use nalgebra::{Matrix4, Vector3, Vector4};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -136,11 +137,6 @@ fn lidar_projected_through_written_calibration_matches_gt_depth() {
 
         // Sub-pixel check: inverse-depth interpolation of the GT at the exact projection.
         let mut sub_err = Vec::new();
-        // Rounded-pixel check (pixel (r, c) centred at (u, v) = (c, r)): the GT at the rounded
-        // pixel plus its first-order change to the exact position; and the same with the
-        // KITTI devkit's round − 1 as a control that must fail.
-        let mut centred_err = Vec::new();
-        let mut shifted_err = Vec::new();
         let mut in_view = 0usize;
         for q in &pts {
             let (col, row) = (q.u.round(), q.v.round());
@@ -156,16 +152,6 @@ fn lidar_projected_through_written_calibration_matches_gt_depth() {
                 continue;
             }
             sub_err.push(q.depth - gt.interp(q.u, q.v));
-            // First-order expansion of inverse depth about the rounded pixel (exact on a plane).
-            let (c, r) = (col as usize, row as usize);
-            let inv = |r: usize, c: usize| 1.0 / gt.at(r, c);
-            let gu = (inv(r, c + 1) - inv(r, c - 1)) / 2.0;
-            let gv = (inv(r + 1, c) - inv(r - 1, c)) / 2.0;
-            let expanded = 1.0 / (inv(r, c) + gu * (q.u - col) + gv * (q.v - row));
-            centred_err.push(q.depth - expanded);
-            if r >= 1 && c >= 1 {
-                shifted_err.push(q.depth - gt.at(r - 1, c - 1));
-            }
         }
         assert!(
             in_view > 2000,
@@ -179,23 +165,48 @@ fn lidar_projected_through_written_calibration_matches_gt_depth() {
         let abs: Vec<f64> = sub_err.iter().map(|e| e.abs()).collect();
         let med = median(abs.clone());
         let within = abs.iter().filter(|&&e| e <= 3.0 * SIGMA_M).count() as f64 / abs.len() as f64;
-        let centred_abs: Vec<f64> = centred_err.iter().map(|e| e.abs()).collect();
-        let centred_within = centred_abs.iter().filter(|&&e| e <= 3.0 * SIGMA_M).count() as f64
-            / centred_abs.len() as f64;
-        let shifted_med = median(shifted_err.iter().map(|e| e.abs()).collect());
         eprintln!(
-            "frame {frame}: {} pts, sub-pixel median |err| {med:.4} m, {:.1}% within 3σ; centred {:.1}% within 3σ; shifted median {shifted_med:.3} m",
+            "frame {frame}: {} points on planes, sub-pixel median |err| {med:.4} m, {:.1}% within 3σ",
             abs.len(),
-            100.0 * within,
-            100.0 * centred_within
+            100.0 * within
         );
         assert!(med <= 2.0 * SIGMA_M, "frame {frame}: median {med}");
         assert!(within >= 0.95, "frame {frame}: {within}");
-        assert!(centred_within >= 0.95, "frame {frame}: {centred_within}");
-        assert!(
-            shifted_med > 5.0 * med,
-            "frame {frame}: shifted {shifted_med} vs {med}"
+
+        // The shared projection (nearest point per pixel) with pixel centres at (u, v) = (c, r):
+        // within noise plus half a pixel of the GT's slope; the devkit's round − 1 is not.
+        let agree = |pixel: PixelConvention| {
+            let opts = ProjectionOptions {
+                depth: DepthKind::CameraZ,
+                pixel,
+            };
+            let sparse = project_velodyne(&scan.cloud, &p, d.size, &opts);
+            let (mut ok, mut n) = (0usize, 0usize);
+            for px in &sparse.pixels {
+                let (r, c) = (px.row, px.col);
+                if r < 1 || c < 1 || !gt.planar_cell(r, c) {
+                    continue;
+                }
+                let slope = ((gt.at(r, c + 1) - gt.at(r, c - 1)).abs()
+                    + (gt.at(r + 1, c) - gt.at(r - 1, c)).abs())
+                    / 4.0;
+                n += 1;
+                if (px.depth - gt.at(r, c)).abs() <= 3.0 * SIGMA_M + 1.1 * slope {
+                    ok += 1;
+                }
+            }
+            (ok as f64 / n as f64, n)
+        };
+        let (centred_share, n_centred) = agree(PixelConvention::Centered);
+        let (devkit_share, _) = agree(PixelConvention::KittiDevkit);
+        eprintln!(
+            "frame {frame}: fd_geom Centered {:.1}% of {n_centred} pixels agree, KittiDevkit {:.1}%",
+            100.0 * centred_share,
+            100.0 * devkit_share
         );
+        assert!(n_centred > 1000, "frame {frame}: {n_centred}");
+        assert!(centred_share >= 0.95, "frame {frame}: {centred_share}");
+        assert!(devkit_share < 0.8, "frame {frame}: devkit {devkit_share}");
     }
 }
 
@@ -456,58 +467,30 @@ fn layout_is_what_a_kitti_reader_expects() {
     }
 }
 
-/// The OXTS packets, read the way pykitti/monodepth2 do, give the GT camera motion.
+/// The OXTS packets, turned into poses the way the KITTI devkit does, give the GT camera motion.
 #[test]
 fn oxts_poses_reproduce_gt_camera_poses() {
     let d = drive();
     let calib = Calibration::load_dir(&d.date_dir).unwrap();
-    let p2 = calib.camera(Camera::Left).unwrap().p_rect;
-    let k = p2.fixed_view::<3, 3>(0, 0).into_owned();
-    let t2 = k.try_inverse().unwrap() * p2.column(3);
-    let mut cam2_from_rect0 = Matrix4::identity();
-    cam2_from_rect0.fixed_view_mut::<3, 1>(0, 3).copy_from(&t2);
-    let cam2_from_imu = cam2_from_rect0
-        * calib.rect_from_cam0()
-        * calib.cam0_from_velo
-        * calib.velo_from_imu.unwrap();
-    let imu_from_cam2 = cam2_from_imu.try_inverse().unwrap();
+    let packets: Vec<_> = (0..d.frames)
+        .map(|f| fd_kitti::oxts::read_oxts(&d.oxts_path(f)).unwrap())
+        .collect();
+    let imu0_from_imu = fd_kitti::oxts::poses_from_packets(&packets);
+    let from_oxts = fd_kitti::oxts::camera_poses(&calib, &imu0_from_imu, Camera::Left).unwrap();
     let gt = read_poses(&d.poses_path());
-    let mut world_from_imu = Vec::new();
-    let mut scale = None;
-    for frame in 0..d.frames {
-        let text = std::fs::read_to_string(d.oxts_path(frame)).unwrap();
-        let v: Vec<f64> = text
-            .split_whitespace()
-            .map(|t| t.parse().unwrap())
-            .collect();
-        let (lat, lon, alt, roll, pitch, yaw) = (v[0], v[1], v[2], v[3], v[4], v[5]);
-        let s = *scale.get_or_insert((lat * std::f64::consts::PI / 180.0).cos());
-        let r_earth = 6_378_137.0;
-        let tx = s * r_earth * lon.to_radians();
-        let ty = s * r_earth * ((90.0 + lat) * std::f64::consts::PI / 360.0).tan().ln();
-        let rot = |axis: Vector3<f64>, a: f64| {
-            *nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), a).matrix()
-        };
-        let r: Matrix3<f64> =
-            rot(Vector3::z(), yaw) * rot(Vector3::y(), pitch) * rot(Vector3::x(), roll);
-        let mut m = Matrix4::identity();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-        m.fixed_view_mut::<3, 1>(0, 3)
-            .copy_from(&Vector3::new(tx, ty, alt));
-        world_from_imu.push(m);
-    }
-    let cam_pose = |k: usize| world_from_imu[k] * imu_from_cam2;
-    let first_inv = cam_pose(0).try_inverse().unwrap();
-    for (frame, gt_pose) in gt.iter().enumerate() {
-        let from_oxts = first_inv * cam_pose(frame);
-        let dt = (from_oxts.fixed_view::<3, 1>(0, 3) - gt_pose.fixed_view::<3, 1>(0, 3)).norm();
-        let dr = (from_oxts.fixed_view::<3, 3>(0, 0) - gt_pose.fixed_view::<3, 3>(0, 0))
+    for (frame, (a, b)) in from_oxts.iter().zip(&gt).enumerate() {
+        let dt = (a.fixed_view::<3, 1>(0, 3) - b.fixed_view::<3, 1>(0, 3)).norm();
+        let dr = (a.fixed_view::<3, 3>(0, 0) - b.fixed_view::<3, 3>(0, 0))
             .abs()
             .max();
-        assert!(dt < 1e-3 && dr < 1e-5, "frame {frame}: {dt} m, {dr}");
+        assert!(dt < 1e-4 && dr < 1e-5, "frame {frame}: {dt} m, {dr}");
     }
-    // Moving forward about a metre per frame.
-    let step = (gt[d.frames - 1].fixed_view::<3, 1>(0, 3) - gt[0].fixed_view::<3, 1>(0, 3)).norm()
-        / (d.frames - 1) as f64;
+    // About a metre per frame, forward along camera z, ground level unchanged.
+    let last = gt[d.frames - 1].fixed_view::<3, 1>(0, 3).into_owned();
+    let step = last.norm() / (d.frames - 1) as f64;
     assert!((0.85..1.15).contains(&step), "{step} m/frame");
+    assert!(last.z > 0.9 * last.norm() && last.y.abs() < 1e-9, "{last}");
+    // The packets' velocities say the same (10 Hz).
+    let speed = (packets[5].vn.powi(2) + packets[5].ve.powi(2)).sqrt();
+    assert!((speed * 0.1 - step).abs() < 0.15, "{speed} m/s");
 }
