@@ -82,6 +82,10 @@ impl SynthError {
     }
 }
 
+/// The settings a drive was generated with, relative to the drive folder; also marks a folder
+/// as fd-synth output that a new run may replace.
+pub const CONFIG_FILE: &str = "gt/synth_config.json";
+
 /// Where a generated drive was written.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthDrive {
@@ -213,6 +217,18 @@ pub fn generate_drive(
     let drive_dir = date_dir.join(&drive);
     let split_dir = out.join("splits/synth");
 
+    // A previous synthetic drive in the same place is replaced whole, so no frame of a longer
+    // earlier run survives beside the new time stamps; anything else is left alone.
+    if drive_dir.exists() {
+        if drive_dir.join(CONFIG_FILE).is_file() {
+            std::fs::remove_dir_all(&drive_dir).map_err(|e| SynthError::io(&drive_dir, e))?;
+        } else {
+            return Err(SynthError::Config(format!(
+                "{} exists and is not a drive fd-synth wrote (no {CONFIG_FILE}); refusing to overwrite it",
+                drive_dir.display()
+            )));
+        }
+    }
     let calib = kitti_calibration(cfg.size());
     calib.write_dir(&date_dir)?;
     let read_back = Calibration::load_dir(&date_dir)?;
@@ -284,7 +300,7 @@ pub fn generate_drive(
     write_lines(&result.poses_path(), &poses)?;
     let json = serde_json::to_string_pretty(cfg)
         .map_err(|e| SynthError::Config(format!("cannot serialise the config: {e}")))?;
-    write_bytes_atomic(&drive_dir.join("gt/synth_config.json"), json.as_bytes())?;
+    write_bytes_atomic(&drive_dir.join(CONFIG_FILE), json.as_bytes())?;
 
     let entry = |frame: usize, side: char| format!("{}/{} {} {}", cfg.date, drive, frame, side);
     let both = |frames: &[usize]| -> Vec<String> {

@@ -371,6 +371,29 @@ fn generation_is_deterministic_in_the_seed() {
     }
 }
 
+/// A second run into the same folder replaces the earlier drive; a foreign folder is refused.
+#[test]
+fn regeneration_replaces_only_synthetic_drives() {
+    let root = tempfile::tempdir().unwrap();
+    let small = |frames| SynthConfig {
+        frames,
+        width: 64,
+        height: 24,
+        lidar_azimuth_step_deg: 2.0,
+        ..test_config()
+    };
+    let first = generate_drive(&small(12), root.path(), &|_, _| {}).unwrap();
+    let second = generate_drive(&small(9), root.path(), &|_, _| {}).unwrap();
+    assert_eq!(first.drive_dir, second.drive_dir);
+    let pngs = std::fs::read_dir(second.drive_dir.join("image_02/data"))
+        .unwrap()
+        .count();
+    assert_eq!(pngs, 9);
+    std::fs::remove_file(second.drive_dir.join(fd_synth::CONFIG_FILE)).unwrap();
+    let e = generate_drive(&small(9), root.path(), &|_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("refusing to overwrite"), "{e}");
+}
+
 fn line_count(path: &Path) -> usize {
     std::fs::read_to_string(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
