@@ -33,8 +33,9 @@ pub use scene::{RenderedView, Scene};
 
 use fd_geom::{DepthMap, ImageSize};
 use fd_kitti::atomic::{write_atomic, write_bytes_atomic};
+use fd_kitti::split::write_split;
 use fd_kitti::timestamps::{write_timestamps, Timestamp};
-use fd_kitti::{Calibration, Camera, KittiError};
+use fd_kitti::{Calibration, Camera, DriveId, FrameRef, KittiError};
 use nalgebra::Matrix4;
 use std::path::{Path, PathBuf};
 
@@ -302,16 +303,26 @@ pub fn generate_drive(
         .map_err(|e| SynthError::Config(format!("cannot serialise the config: {e}")))?;
     write_bytes_atomic(&drive_dir.join(CONFIG_FILE), json.as_bytes())?;
 
-    let entry = |frame: usize, side: char| format!("{}/{} {} {}", cfg.date, drive, frame, side);
-    let both = |frames: &[usize]| -> Vec<String> {
+    let drive_id = DriveId::new(&cfg.date, cfg.drive);
+    let refs = |frames: &[usize], cams: &[Camera]| -> Vec<FrameRef> {
         frames
             .iter()
-            .flat_map(|&f| [entry(f, 'l'), entry(f, 'r')])
+            .flat_map(|&f| {
+                cams.iter()
+                    .map(|&c| FrameRef::new(drive_id.clone(), f as u32, c))
+                    .collect::<Vec<_>>()
+            })
             .collect()
     };
-    write_lines(&split_dir.join("train_files.txt"), &both(&splits.train))?;
-    write_lines(&split_dir.join("val_files.txt"), &both(&splits.val))?;
-    let test: Vec<String> = splits.test.iter().map(|&f| entry(f, 'l')).collect();
-    write_lines(&split_dir.join("test_files.txt"), &test)?;
+    let both = [Camera::Left, Camera::Right];
+    write_split(
+        &split_dir.join("train_files.txt"),
+        &refs(&splits.train, &both),
+    )?;
+    write_split(&split_dir.join("val_files.txt"), &refs(&splits.val, &both))?;
+    write_split(
+        &split_dir.join("test_files.txt"),
+        &refs(&splits.test, &[Camera::Left]),
+    )?;
     Ok(result)
 }

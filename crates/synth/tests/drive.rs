@@ -1,7 +1,8 @@
 //! End-to-end checks of a small generated drive, read back only through the written files.
 
 use fd_geom::projection::{project_velodyne, DepthKind, PixelConvention, ProjectionOptions};
-use fd_kitti::{Calibration, Camera};
+use fd_kitti::split::{read_split, validate};
+use fd_kitti::{Calibration, Camera, FrameNeeds, ImageExt, ImagePolicy, KittiRaw};
 use fd_synth::{generate_drive, SynthConfig, SynthDrive};
 use nalgebra::{Matrix4, Vector3, Vector4};
 use std::path::{Path, PathBuf};
@@ -479,6 +480,32 @@ fn layout_is_what_a_kitti_reader_expects() {
         frames_of.push(frames);
     }
     let (train, val, test) = (&frames_of[0], &frames_of[1], &frames_of[2]);
+    // And fd-kitti's reader finds everything training (frames −1, 0, +1 with scans) and
+    // evaluation need, with images of the calibration's size.
+    let raw = KittiRaw::new(&d.root).with_image_policy(ImagePolicy {
+        prefer: ImageExt::Png,
+        fallback: false,
+    });
+    for (split, needs) in [
+        ("train", FrameNeeds::TRAIN),
+        ("val", FrameNeeds::TRAIN),
+        ("test", FrameNeeds::EVAL),
+    ] {
+        let s = read_split(&d.split_dir.join(format!("{split}_files.txt"))).unwrap();
+        validate(&s, &raw, needs).unwrap();
+        let first = s.frames().next().unwrap();
+        raw.read_image_checked(first).unwrap();
+    }
+    let drives = raw.drives().unwrap();
+    assert_eq!(drives.len(), 1);
+    assert_eq!(
+        raw.frames_in_drive(&drives[0], Camera::Right)
+            .unwrap()
+            .len(),
+        d.frames
+    );
+    assert_eq!(raw.velodyne_frames(&drives[0]).unwrap().len(), d.frames);
+    assert_eq!(raw.oxts_frames(&drives[0]).unwrap().len(), d.frames);
     assert!(val.is_disjoint(test));
     for &t in train {
         for f in [t - 1, t, t + 1] {
