@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
+use fd_geom::{BeamSelection, LidarAlignment, PdrMode, PdrWindow};
+
 use crate::nets::{Architecture, Fusion, FusionNets};
 use crate::pth::{read_pth, PthEntry, Value};
 use crate::raw::{DType, RawTensor};
@@ -95,10 +97,11 @@ pub fn read_state_dict(path: &Path) -> Result<StateDict, NnError> {
     })
 }
 
+/// Tensors of a safetensors file in file order, and its string metadata.
+pub type SafetensorsContents = (Vec<(String, RawTensor)>, HashMap<String, String>);
+
 /// All tensors of a safetensors file (file order) and its string metadata.
-pub fn read_safetensors(
-    path: &Path,
-) -> Result<(Vec<(String, RawTensor)>, HashMap<String, String>), NnError> {
+pub fn read_safetensors(path: &Path) -> Result<SafetensorsContents, NnError> {
     let bytes = std::fs::read(path).map_err(|source| NnError::Io {
         path: path.to_owned(),
         source,
@@ -537,55 +540,19 @@ pub enum Stage {
     Stage2,
 }
 
-/// How the PDR input was produced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum PdrMode {
-    /// The reference stencil (centre 1, ±1 row 1/2, ±2 rows and diagonals 1/3; higher
-    /// confidence overwrites, equal averages), centres restricted to the official window.
-    #[default]
-    Official,
-    /// The same stencil with every LiDAR pixel of the frame as a centre.
-    FullFrame,
-}
-
-/// How LiDAR maps are placed on the network's image grid.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum LidarAlignment {
-    /// Reference: zero-pad the native map to 2H×2W (top, centred) then 2×2 max-pool; not
-    /// pixel-aligned with the resized RGB.
-    #[default]
-    PadPool,
-    /// Projected with intrinsics scaled to the network resolution (aligned with the RGB).
-    Resized,
-}
-
-/// Preprocessing settings the network was trained with; `infer` must reproduce them.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Preprocessing settings the network was trained with; `infer` must reproduce them. The types
+/// are fd-geom's, so the metadata names exactly what the preprocessing code runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct Preprocessing {
-    /// PDR construction.
+    /// PDR neighbourhood (official: the 9-pixel stencil).
     pub pdr_mode: PdrMode,
-    /// Elevation rows of the 64×1024 angular grid kept when simulating 4-beam LiDAR.
-    pub beam_rows: Vec<u32>,
-    /// LiDAR-to-image placement.
+    /// Pixels allowed as PDR centres (official: rows 76–189, cols 2–637 at 192×640).
+    pub pdr_window: PdrWindow,
+    /// Which LiDAR points are kept when simulating sparse LiDAR (official: grid rows 2, 7, 12, 16).
+    pub beams: BeamSelection,
+    /// LiDAR-to-image placement (official: pad then max-pool, not aligned with the RGB).
     pub lidar_alignment: LidarAlignment,
-}
-
-impl Preprocessing {
-    /// The beam rows of the current reference code (the paper used `[5, 7, 9, 11]`).
-    pub const FUSIONDEPTH_BEAM_ROWS: [u32; 4] = [2, 7, 12, 16];
-}
-
-impl Default for Preprocessing {
-    fn default() -> Self {
-        Self {
-            pdr_mode: PdrMode::Official,
-            beam_rows: Self::FUSIONDEPTH_BEAM_ROWS.to_vec(),
-            lidar_alignment: LidarAlignment::PadPool,
-        }
-    }
 }
 
 /// Where a checkpoint's weights came from.
@@ -795,8 +762,8 @@ mod tests {
         assert_eq!(j["architecture"]["backbone"], "resnet18");
         assert_eq!(j["architecture"]["fusion"], "feature");
         assert_eq!(
-            j["preprocessing"]["beam_rows"],
-            serde_json::json!([2, 7, 12, 16])
+            j["preprocessing"]["beams"],
+            serde_json::json!({"Rows": [2, 7, 12, 16]})
         );
         assert_eq!(j["stage"], "stage2");
         let back: CheckpointMeta = serde_json::from_value(j).unwrap();

@@ -108,7 +108,7 @@ impl PoseNet {
     ) -> PoseOut {
         let mut f = self.rgb_encoder.forward_t(rgb_pair, train).f[4].shallow_clone();
         if let (Some(enc), Some(pdr)) = (&self.pdr_encoder, pdr_pair) {
-            f = f + &enc.forward_t(pdr, train).f[4];
+            f += &enc.forward_t(pdr, train).f[4];
         }
         self.decoder.forward(&f)
     }

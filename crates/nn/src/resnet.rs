@@ -276,10 +276,10 @@ mod tests {
             let x = Tensor::rand([1, 2, 64, 96], (Kind::Float, Device::Cpu));
             let f = tch::no_grad(|| enc.forward_t(&x, false));
             let hw = [(32, 48), (16, 24), (8, 12), (4, 6), (2, 3)];
-            for i in 0..5 {
+            for (i, (h, w)) in hw.into_iter().enumerate() {
                 assert_eq!(
                     f.f[i].size(),
-                    vec![1, backbone.channels()[i], hw[i].0, hw[i].1],
+                    vec![1, backbone.channels()[i], h, w],
                     "{backbone:?} f{i}"
                 );
             }

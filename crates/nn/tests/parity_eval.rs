@@ -59,11 +59,11 @@ fn encoder_features_and_fused_disparities_match() {
     let pdr = fwd.pdr.as_ref().expect("feature fusion has PDR features");
     let strides = [4, 4, 2, 1, 1];
     for (tag, feats) in [("enc_img", &fwd.image), ("enc_pdr", pdr)] {
-        for i in 0..5 {
-            let key = format!("{tag}.f{i}.item0.stride{}", strides[i]);
+        for (i, stride) in strides.into_iter().enumerate() {
+            let key = format!("{tag}.f{i}.item0.stride{stride}");
             assert_rel_to_max(
                 &key,
-                &item0_stride(&feats.f[i], strides[i]),
+                &item0_stride(&feats.f[i], stride),
                 &want[&key],
                 FEATURE_REL,
             );

@@ -537,11 +537,10 @@ impl<'a> Machine<'a> {
                 b'b' => {
                     let state = self.pop()?;
                     self.mutate_top(|top| {
-                        match top {
-                            Value::Object { state: s, .. } => *s = Some(Box::new(state)),
-                            // OrderedDict `_metadata` and tensor/parameter state carry nothing
-                            // the weights need.
-                            _ => {}
+                        // OrderedDict `_metadata` and tensor/parameter state carry nothing the
+                        // weights need; only opaque objects keep their state.
+                        if let Value::Object { state: s, .. } = top {
+                            *s = Some(Box::new(state));
                         }
                         Ok(())
                     })?;
@@ -738,7 +737,7 @@ fn long_value(b: &[u8]) -> Value {
 }
 
 fn pairs(items: Vec<Value>) -> Result<Vec<(Value, Value)>, String> {
-    if items.len() % 2 != 0 {
+    if !items.len().is_multiple_of(2) {
         return Err("odd number of items for a dict".into());
     }
     let mut it = items.into_iter();
