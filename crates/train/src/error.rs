@@ -1,0 +1,66 @@
+//! The crate's error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while loading data, training or evaluating.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    /// Network construction, forward or checkpoint I/O.
+    #[error(transparent)]
+    Nn(#[from] fd_nn::NnError),
+    /// libtorch.
+    #[error(transparent)]
+    Tch(#[from] tch::TchError),
+    /// KITTI data.
+    #[error(transparent)]
+    Kitti(#[from] fd_kitti::KittiError),
+    /// LiDAR preprocessing.
+    #[error(transparent)]
+    Geom(#[from] fd_geom::GeomError),
+    /// A file could not be read or written.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A config file or value is invalid.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// A data sample could not be built.
+    #[error("sample {index} ({frame}): {reason}")]
+    Sample {
+        /// Index in the split.
+        index: usize,
+        /// The frame, as text.
+        frame: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The loss became NaN or infinite.
+    #[error("loss is {value} at step {step}; stopped, the last good checkpoint is {}", .last_checkpoint.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "none".into()))]
+    NonFiniteLoss {
+        /// The optimiser step that produced it.
+        step: u64,
+        /// The value.
+        value: f64,
+        /// The newest checkpoint written before it.
+        last_checkpoint: Option<PathBuf>,
+    },
+    /// The data loader thread stopped.
+    #[error("the data loader stopped: {0}")]
+    Loader(String),
+}
+
+impl TrainError {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        TrainError::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,238 @@
+//! Depth prediction for one frame and the Eigen evaluation of a model over a split, with both
+//! protocols side by side: per-image GT median scaling, and metric (the network's own scale, or
+//! the scale from the sparse LiDAR points only).
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use fd_geom::{
+    lidar_map, project_velodyne, BeamSampler, DepthKind, DepthMap, ImageSize, LidarMapOptions,
+    PdrBuilder, PdrWindow, ProjectionOptions,
+};
+use fd_kitti::{FrameRef, KittiRaw};
+use fd_metrics::{
+    eigen_metrics_from_disparity, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling,
+    SplitSummary,
+};
+use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
+use fd_nn::layers::resize_bilinear;
+use fd_nn::nets::DepthInput;
+use fd_nn::FusionNets;
+
+use crate::data::DataConfig;
+use crate::TrainError;
+
+/// Where the evaluation GT comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GtSource {
+    /// The full velodyne scan projected at native resolution, velodyne-x depth (as
+    /// `export_gt_depth.py`).
+    #[default]
+    Velodyne,
+    /// Dense camera-z GT of a synthetic drive: `<drive>/gt/depth_0C/%010d.npy`.
+    SynthNpy,
+}
+
+/// One frame prepared for inference.
+#[derive(Debug)]
+pub struct EvalFrame {
+    /// RGB `[1,3,H,W]` in [0, 1].
+    pub color: Tensor,
+    /// PDR `[1,2,H,W]`.
+    pub pdr: Tensor,
+    /// Sparse LiDAR in metres/100 `[1,1,H,W]`.
+    pub lidar_div100: Tensor,
+    /// The sparse LiDAR at native resolution in metres (velodyne x), for LiDAR scaling.
+    pub lidar_native_m: DepthMap,
+    /// Native image size.
+    pub native_size: ImageSize,
+}
+
+/// Reads and preprocesses `frame` like a training sample without augmentation.
+pub fn load_eval_frame(
+    raw: &KittiRaw,
+    frame: &FrameRef,
+    cfg: &DataConfig,
+    sampler: &BeamSampler,
+) -> Result<EvalFrame, TrainError> {
+    let [h, w] = cfg.input_hw;
+    let img = raw.read_image(frame)?;
+    let native_size = ImageSize::new(img.width() as usize, img.height() as usize);
+    let filter = match cfg.resize {
+        crate::data::ResizeFilter::Lanczos3 => image::imageops::FilterType::Lanczos3,
+        crate::data::ResizeFilter::Triangle => image::imageops::FilterType::Triangle,
+    };
+    let small = image::imageops::resize(&img, w as u32, h as u32, filter);
+    let n = h * w;
+    let mut chw = vec![0f32; 3 * n];
+    for (i, p) in small.pixels().enumerate() {
+        for c in 0..3 {
+            chw[c * n + i] = f32::from(p[c]) / 255.0;
+        }
+    }
+    let calib = raw.calibration(frame.drive.date())?;
+    let image_from_velo = calib.image_from_velo(frame.camera)?;
+    let scan = raw.read_velodyne(&frame.drive, frame.frame)?;
+    let sparse = sampler.sample(&scan.cloud);
+    let net_size = ImageSize::new(w, h);
+    let opts = LidarMapOptions {
+        net_size,
+        alignment: cfg.lidar_alignment,
+        ..LidarMapOptions::default()
+    };
+    let map = lidar_map(&sparse, &image_from_velo, native_size, &opts, false)?;
+    let div100 = map.to_depth_map_div100();
+    let window = cfg
+        .pdr_window
+        .unwrap_or_else(|| PdrWindow::official_for(net_size));
+    let pdr = PdrBuilder::new(cfg.pdr_mode, window)?.build(&div100);
+    let mut pdr_planes = pdr.depth_div100.into_vec();
+    pdr_planes.extend_from_slice(pdr.confidence.as_slice());
+    let velo_x = ProjectionOptions {
+        depth: DepthKind::VeloX,
+        ..ProjectionOptions::default()
+    };
+    let lidar_native_m =
+        project_velodyne(&sparse, &image_from_velo, native_size, &velo_x).to_depth_map();
+    let (h, w) = (h as i64, w as i64);
+    Ok(EvalFrame {
+        color: Tensor::from_slice(&chw).view([1, 3, h, w]),
+        pdr: Tensor::from_slice(&pdr_planes).view([1, 2, h, w]),
+        lidar_div100: Tensor::from_slice(div100.as_slice()).view([1, 1, h, w]),
+        lidar_native_m,
+        native_size,
+    })
+}
+
+/// The scale-0 scaled disparity (1/network depth, `disp_to_depth`'s first output) of `frame`,
+/// at the network resolution; eval-mode BatchNorm.
+pub fn predict_disparity(
+    nets: &FusionNets,
+    frame: &EvalFrame,
+    device: Device,
+) -> Result<DepthMap, TrainError> {
+    let disp = tch::no_grad(|| -> Result<Tensor, TrainError> {
+        let pdr = frame.pdr.to_device(device);
+        let lidar = frame.lidar_div100.to_device(device);
+        let color = frame.color.to_device(device);
+        let fwd = nets.depth.forward_t(
+            &DepthInput {
+                color: &color,
+                pdr: Some(&pdr),
+                lidar_div100: Some(&lidar),
+            },
+            false,
+        )?;
+        let s = color.size();
+        let d0 = resize_bilinear(&fwd.out.disp[0], s[2], s[3]);
+        Ok(disp_to_depth(&d0, MIN_DEPTH, MAX_DEPTH).0)
+    })?;
+    let s = disp.size();
+    let size = ImageSize::new(s[3] as usize, s[2] as usize);
+    let data: Vec<f32> = Vec::try_from(
+        disp.to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .flatten(0, -1),
+    )?;
+    Ok(DepthMap::from_vec(size, data)?)
+}
+
+/// Reads the GT of `frame`.
+pub fn read_gt(
+    raw: &KittiRaw,
+    frame: &FrameRef,
+    source: GtSource,
+    native: ImageSize,
+) -> Result<DepthMap, TrainError> {
+    match source {
+        GtSource::Velodyne => {
+            let calib = raw.calibration(frame.drive.date())?;
+            let m = calib.image_from_velo(frame.camera)?;
+            let scan = raw.read_velodyne(&frame.drive, frame.frame)?;
+            let opts = ProjectionOptions {
+                depth: DepthKind::VeloX,
+                ..ProjectionOptions::default()
+            };
+            Ok(project_velodyne(&scan.cloud, &m, native, &opts).to_depth_map())
+        }
+        GtSource::SynthNpy => {
+            let path = raw
+                .drive_dir(&frame.drive)
+                .join("gt")
+                .join(format!("depth_{:02}", frame.camera.index()))
+                .join(format!("{:010}.npy", frame.frame));
+            Ok(fd_kitti::depth_io::read_depth_npy(&path)?)
+        }
+    }
+}
+
+/// The evaluation protocols reported side by side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Per-image median(GT)/median(pred) (the official default).
+    MedianGt,
+    /// No GT scaling: network depth × metres-per-unit (26 for the official LiDAR term).
+    Metric,
+    /// Scale from the sparse LiDAR points of the frame only.
+    MedianLidar,
+}
+
+/// Mean metrics per protocol.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// `(protocol, summary)`.
+    pub protocols: Vec<(Protocol, SplitSummary<EigenMetrics>)>,
+}
+
+impl EvalSummary {
+    /// The summary of `p`.
+    pub fn get(&self, p: Protocol) -> Option<&SplitSummary<EigenMetrics>> {
+        self.protocols.iter().find(|(q, _)| *q == p).map(|(_, s)| s)
+    }
+}
+
+/// Evaluates `nets` on `frames` under the three protocols. `metres_per_unit` converts network
+/// depth to metres for the metric protocol (26 after official stage 1, 1 for the metric loss).
+pub fn evaluate(
+    nets: &FusionNets,
+    raw: &KittiRaw,
+    frames: &[FrameRef],
+    data: &DataConfig,
+    gt: GtSource,
+    metres_per_unit: f64,
+    device: Device,
+) -> Result<EvalSummary, TrainError> {
+    let sampler = BeamSampler::new(data.beams.clone())?;
+    let protocols = [
+        (Protocol::MedianGt, Scaling::MedianGt),
+        (Protocol::Metric, Scaling::Fixed(metres_per_unit as f32)),
+        (Protocol::MedianLidar, Scaling::MedianLidar),
+    ];
+    let mut accs: Vec<MetricsAccumulator<EigenMetrics>> = protocols
+        .iter()
+        .map(|_| MetricsAccumulator::new())
+        .collect();
+    for f in frames {
+        let frame = load_eval_frame(raw, f, data, &sampler)?;
+        let disp = predict_disparity(nets, &frame, device)?;
+        let gt_m = read_gt(raw, f, gt, frame.native_size)?;
+        let id = format!("{} {} {:?}", f.drive.folder(), f.frame, f.camera);
+        for ((_, scaling), acc) in protocols.iter().zip(accs.iter_mut()) {
+            let cfg = EigenConfig {
+                scaling: *scaling,
+                ..EigenConfig::default()
+            };
+            let ev = eigen_metrics_from_disparity(&disp, &gt_m, Some(&frame.lidar_native_m), &cfg)
+                .map_err(|e| TrainError::Config(format!("{id}: {e}")))?;
+            acc.push(id.clone(), ev);
+        }
+    }
+    let protocols = protocols
+        .iter()
+        .zip(&accs)
+        .filter_map(|((p, _), acc)| acc.summary().map(|s| (*p, s)))
+        .collect();
+    Ok(EvalSummary { protocols })
+}
