@@ -1,6 +1,8 @@
 //! Fixture loading for the parity test (shared/fixtures/reference README §2.2 weights, §4.1 inputs).
 #![allow(dead_code)]
 
+pub mod synth;
+
 use std::collections::HashMap;
 use std::path::Path;
 

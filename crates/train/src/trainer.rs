@@ -1,0 +1,663 @@
+//! The stage-1 trainer: Adam with the official schedule derived from the batch size, seeded
+//! runs, a step loop with a progress callback, validation on a held-out split, atomic
+//! checkpoints every N steps and every epoch, exact resume (weights, Adam moments, step), a NaN
+//! stop, a CSV loss log, a JSONL validation log and a loss-curve PNG.
+
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use fd_kitti::split::read_split;
+use fd_kitti::{FrameRef, KittiRaw};
+use fd_nn::checkpoint::{Provenance, Stage};
+use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
+
+use crate::adam::Adam;
+use crate::data::{epoch_batches, DataConfig, Loader, TrainDataset};
+use crate::eval::{evaluate, EvalSummary, GtSource};
+use crate::losses::LossConfig;
+use crate::stage1::stage1_forward;
+use crate::warp::GridConvention;
+use crate::TrainError;
+
+/// Network settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// ResNet depth.
+    pub backbone: Backbone,
+    /// Where the LiDAR enters the depth network.
+    pub fusion: Fusion,
+    /// PoseNet also gets the PDR pair.
+    pub pose_pdr: bool,
+    /// torchvision ImageNet ResNet `.pth` to initialise the encoders from.
+    pub imagenet: Option<PathBuf>,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            backbone: Backbone::ResNet18,
+            fusion: Fusion::Feature,
+            pose_pdr: true,
+            imagenet: None,
+        }
+    }
+}
+
+impl ModelConfig {
+    /// The stage-1 architecture (no RefineNet).
+    pub fn architecture(&self) -> Architecture {
+        Architecture {
+            backbone: self.backbone,
+            fusion: self.fusion,
+            pose: true,
+            pose_pdr: self.pose_pdr,
+            refine: false,
+        }
+    }
+}
+
+/// Optimiser settings; the schedule is derived from the batch size unless overridden.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Samples per step (official default 5; the paper uses 8).
+    pub batch_size: usize,
+    /// Override of 136 // bs.
+    pub epochs: Option<u64>,
+    /// Override of 1e-4·bs/8.
+    pub lr: Option<f64>,
+    /// Override of int(80/bs) (epochs between ×0.1 decays).
+    pub lr_step_epochs: Option<u64>,
+    /// Stop after this many optimiser steps in total (None = the whole schedule).
+    pub max_steps: Option<u64>,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        Self {
+            batch_size: 5,
+            epochs: None,
+            lr: None,
+            lr_step_epochs: None,
+            max_steps: None,
+        }
+    }
+}
+
+/// The derived schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Schedule {
+    /// Number of epochs.
+    pub epochs: u64,
+    /// Initial learning rate.
+    pub lr: f64,
+    /// StepLR period in epochs.
+    pub lr_step_epochs: u64,
+    /// StepLR factor (0.1).
+    pub lr_gamma: f64,
+}
+
+impl Schedule {
+    /// Learning rate during `epoch` (0-based).
+    pub fn lr_at(&self, epoch: u64) -> f64 {
+        self.lr
+            * self
+                .lr_gamma
+                .powi((epoch / self.lr_step_epochs.max(1)) as i32)
+    }
+}
+
+impl OptimConfig {
+    /// epochs = 136 // bs, lr = 1e-4·bs/8, ×0.1 every int(80/bs) epochs (reference §10.1).
+    pub fn schedule(&self) -> Schedule {
+        let bs = self.batch_size.max(1) as u64;
+        Schedule {
+            epochs: self.epochs.unwrap_or((136 / bs).max(1)),
+            lr: self.lr.unwrap_or(1e-4 * bs as f64 / 8.0),
+            lr_step_epochs: self.lr_step_epochs.unwrap_or((80 / bs).max(1)),
+            lr_gamma: 0.1,
+        }
+    }
+}
+
+/// One training run. `Default` is the official stage-1 run (paths empty).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// KITTI raw root.
+    pub data_dir: PathBuf,
+    /// Training split file.
+    pub train_split: PathBuf,
+    /// Held-out validation split (never the test split); None = no validation.
+    pub val_split: Option<PathBuf>,
+    /// Where checkpoints and logs go.
+    pub out_dir: PathBuf,
+    /// Data pipeline.
+    pub data: DataConfig,
+    /// Networks.
+    pub model: ModelConfig,
+    /// Optimiser.
+    pub optim: OptimConfig,
+    /// Losses.
+    pub loss: LossConfig,
+    /// View-synthesis sampling convention.
+    pub grid: GridConvention,
+    /// Seed of weights init, data order, augmentation and the tie-break noise.
+    pub seed: u64,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// Checkpoint every this many steps (0 = only at epoch ends).
+    pub checkpoint_every: u64,
+    /// Validate every this many steps (0 = only at epoch ends).
+    pub val_every: u64,
+    /// At most this many validation frames (evenly spaced over the split; 0 = all).
+    pub val_max_frames: usize,
+    /// Validation GT.
+    pub val_gt: GtSource,
+    /// Continue from the newest checkpoint in `out_dir` if there is one.
+    pub resume: bool,
+    /// libtorch intra-op threads (0 = libtorch's default).
+    pub torch_threads: usize,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::new(),
+            train_split: PathBuf::new(),
+            val_split: None,
+            out_dir: PathBuf::from("runs/stage1"),
+            data: DataConfig::default(),
+            model: ModelConfig::default(),
+            optim: OptimConfig::default(),
+            loss: LossConfig::default(),
+            grid: GridConvention::default(),
+            seed: 0,
+            device: "cpu".into(),
+            checkpoint_every: 1000,
+            val_every: 2000,
+            val_max_frames: 200,
+            val_gt: GtSource::Velodyne,
+            resume: false,
+            torch_threads: 0,
+        }
+    }
+}
+
+impl RunConfig {
+    /// Reads a JSON config (unknown keys are errors).
+    pub fn from_json_file(path: &Path) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+        serde_json::from_slice(&bytes)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+    }
+}
+
+/// What the progress callback sees after every step.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepReport {
+    /// Optimiser steps done.
+    pub step: u64,
+    /// Total steps of the run.
+    pub total_steps: u64,
+    /// Current epoch (0-based).
+    pub epoch: u64,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Total loss of this step.
+    pub loss: f64,
+    /// Named loss terms.
+    pub terms: Vec<(String, f64)>,
+    /// Training throughput over the run so far.
+    pub samples_per_s: f64,
+    /// Estimated seconds left.
+    pub eta_s: f64,
+    /// Validation result, when one ran after this step.
+    pub val: Option<EvalSummary>,
+    /// Checkpoint written after this step.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// What a finished run returns.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Steps done in total (including before a resume).
+    pub steps: u64,
+    /// Steps done by this call.
+    pub steps_this_run: u64,
+    /// The newest checkpoint.
+    pub last_checkpoint: Option<PathBuf>,
+    /// Last validation.
+    pub last_val: Option<EvalSummary>,
+    /// Mean training throughput of this call.
+    pub samples_per_s: f64,
+    /// Whether the callback stopped the run early.
+    pub stopped_by_callback: bool,
+}
+
+/// Resume state stored next to each checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainState {
+    /// Steps done.
+    pub step: u64,
+    /// Epoch in progress.
+    pub epoch: u64,
+    /// Batches of that epoch already done.
+    pub batch_in_epoch: u64,
+    /// Adam's bias-correction counter.
+    pub adam_steps: u64,
+    /// The config of the run.
+    pub config: RunConfig,
+}
+
+const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+const STATE_FILE: &str = "train_state.json";
+const LATEST_FILE: &str = "LATEST";
+
+/// The checkpoint folder of the run.
+pub fn checkpoints_dir(out_dir: &Path) -> PathBuf {
+    out_dir.join("checkpoints")
+}
+
+/// The newest complete checkpoint of a run (named by `checkpoints/LATEST`).
+pub fn latest_checkpoint(out_dir: &Path) -> Option<PathBuf> {
+    let dir = checkpoints_dir(out_dir);
+    let name = std::fs::read_to_string(dir.join(LATEST_FILE)).ok()?;
+    let p = dir.join(name.trim());
+    p.join(STATE_FILE).is_file().then_some(p)
+}
+
+fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    fd_kitti::atomic::write_bytes_atomic(path, bytes)?;
+    Ok(())
+}
+
+/// Writes a checkpoint folder atomically: everything goes into a temp folder that is renamed
+/// into place, then `LATEST` is replaced.
+fn save_checkpoint(
+    model: &FusionModel,
+    opt: &Adam,
+    state: &TrainState,
+    input_hw: [usize; 2],
+) -> Result<PathBuf, TrainError> {
+    let root = checkpoints_dir(&state.config.out_dir);
+    std::fs::create_dir_all(&root).map_err(|e| TrainError::io(&root, e))?;
+    let name = format!("step_{:08}", state.step);
+    let final_dir = root.join(&name);
+    let tmp = root.join(format!(".{name}.tmp{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    }
+    let mut meta = CheckpointMeta::new(model.nets.arch, input_hw, Stage::Stage1);
+    meta.step = state.step;
+    meta.epoch = state.epoch;
+    meta.preprocessing.pdr_mode = state.config.data.pdr_mode;
+    meta.preprocessing.beams = state.config.data.beams.clone();
+    meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
+    if let Some(w) = state.config.data.pdr_window {
+        meta.preprocessing.pdr_window = w;
+    }
+    meta.provenance = Some(Provenance {
+        kind: "trained".into(),
+        sources: vec![state.config.train_split.display().to_string()],
+        note: Some(format!(
+            "fd-train stage 1, metres per depth unit {}",
+            state.config.loss.lidar.metres_per_unit()
+        )),
+    });
+    model.save_checkpoint(&tmp, &meta)?;
+    opt.save(&tmp.join(OPTIMIZER_FILE))?;
+    let json = serde_json::to_vec_pretty(state)
+        .map_err(|e| TrainError::Config(format!("train state: {e}")))?;
+    write_file_atomic(&tmp.join(STATE_FILE), &json)?;
+    if final_dir.exists() {
+        std::fs::remove_dir_all(&final_dir).map_err(|e| TrainError::io(&final_dir, e))?;
+    }
+    std::fs::rename(&tmp, &final_dir).map_err(|e| TrainError::io(&final_dir, e))?;
+    write_file_atomic(&root.join(LATEST_FILE), name.as_bytes())?;
+    Ok(final_dir)
+}
+
+fn val_frames(cfg: &RunConfig) -> Result<Vec<FrameRef>, TrainError> {
+    let Some(path) = &cfg.val_split else {
+        return Ok(Vec::new());
+    };
+    if path == &cfg.train_split {
+        return Err(TrainError::Config(
+            "the validation split must be held out, not the training split".into(),
+        ));
+    }
+    let all: Vec<FrameRef> = read_split(path)?.frames().cloned().collect();
+    let n = cfg.val_max_frames;
+    if n == 0 || all.len() <= n {
+        return Ok(all);
+    }
+    Ok((0..n).map(|i| all[i * all.len() / n].clone()).collect())
+}
+
+/// Runs (or resumes) stage-1 training. `progress` is called after every step and may stop the
+/// run with `ControlFlow::Break` (nothing more is written then, as after a crash).
+pub fn train(
+    cfg: &RunConfig,
+    progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
+) -> Result<TrainSummary, TrainError> {
+    let device = fd_nn::parse_device(&cfg.device)?;
+    if cfg.torch_threads > 0 {
+        tch::set_num_threads(cfg.torch_threads as i32);
+    }
+    if cfg.optim.batch_size == 0 {
+        return Err(TrainError::Config("batch_size must be at least 1".into()));
+    }
+    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| TrainError::io(&cfg.out_dir, e))?;
+    let raw = KittiRaw::new(&cfg.data_dir);
+    let dataset = Arc::new(TrainDataset::from_split_file(
+        raw.clone(),
+        &cfg.train_split,
+        cfg.data.clone(),
+    )?);
+    let val = val_frames(cfg)?;
+    let sched = cfg.optim.schedule();
+    let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
+    if per_epoch == 0 {
+        return Err(TrainError::Config(format!(
+            "the training split has {} samples, fewer than one batch of {}",
+            dataset.len(),
+            cfg.optim.batch_size
+        )));
+    }
+    let mut total_steps = per_epoch * sched.epochs;
+    if let Some(m) = cfg.optim.max_steps {
+        total_steps = total_steps.min(m);
+    }
+
+    tch::manual_seed(cfg.seed as i64);
+    let mut model = FusionModel::new(cfg.model.architecture(), device);
+    if let Some(p) = &cfg.model.imagenet {
+        model.load_imagenet(p)?;
+    }
+    let params: BTreeMap<String, tch::Tensor> = model
+        .vs
+        .variables()
+        .into_iter()
+        .filter(|(_, v)| v.requires_grad())
+        .collect();
+    let mut opt = Adam::new(params, sched.lr);
+    let mut state = TrainState {
+        step: 0,
+        epoch: 0,
+        batch_in_epoch: 0,
+        adam_steps: 0,
+        config: cfg.clone(),
+    };
+    let mut last_checkpoint = None;
+    if cfg.resume {
+        if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
+            let (loaded, _) = FusionModel::from_checkpoint(&dir, device)?;
+            let src = loaded.vs.variables();
+            tch::no_grad(|| -> Result<(), TrainError> {
+                for (k, mut v) in model.vs.variables() {
+                    let s = src.get(&k).ok_or_else(|| {
+                        TrainError::Config(format!("{}: checkpoint lacks {k}", dir.display()))
+                    })?;
+                    v.f_copy_(s)?;
+                }
+                Ok(())
+            })?;
+            opt.load(&dir.join(OPTIMIZER_FILE))?;
+            let path = dir.join(STATE_FILE);
+            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+            let old: TrainState = serde_json::from_slice(&bytes)
+                .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+            opt.steps = old.adam_steps;
+            state.step = old.step;
+            state.epoch = old.epoch;
+            state.batch_in_epoch = old.batch_in_epoch;
+            tracing::info!(step = state.step, dir = %dir.display(), "resumed");
+            last_checkpoint = Some(dir);
+        }
+    }
+
+    let log_path = cfg.out_dir.join("log.csv");
+    let mut log_rows: Vec<String> = std::fs::read_to_string(&log_path)
+        .map(|s| s.lines().map(str::to_owned).collect())
+        .unwrap_or_default();
+    // Rows past the resumed step belong to steps that are redone.
+    log_rows.retain(|r| {
+        r.split(',')
+            .next()
+            .and_then(|s| s.parse::<u64>().ok())
+            .is_none_or(|s| s <= state.step)
+    });
+    let mut curve: Vec<(u64, f64)> = log_rows
+        .iter()
+        .filter_map(|r| {
+            let mut it = r.split(',');
+            let s = it.next()?.parse().ok()?;
+            let _epoch = it.next()?;
+            let _lr = it.next()?;
+            Some((s, it.next()?.parse().ok()?))
+        })
+        .collect();
+    let start_step = state.step;
+    let started = Instant::now();
+    let mut last_val = None;
+    let mut stopped = false;
+    let input_hw = cfg.data.input_hw;
+    let bs = cfg.optim.batch_size as f64;
+
+    'epochs: while state.step < total_steps && state.epoch < sched.epochs {
+        let lr = sched.lr_at(state.epoch);
+        opt.lr = lr;
+        let batches: Vec<Vec<usize>> =
+            epoch_batches(dataset.len(), cfg.optim.batch_size, cfg.seed, state.epoch)
+                .into_iter()
+                .skip(state.batch_in_epoch as usize)
+                .collect();
+        let loader = Loader::start(dataset.clone(), batches, cfg.seed, state.epoch)?;
+        for batch in loader {
+            let batch = batch?.to_device(device);
+            tch::manual_seed((cfg.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
+            let out = stage1_forward(&model.nets, &batch, &cfg.loss, cfg.grid, true)?;
+            let loss = out.terms.total.double_value(&[]);
+            if !loss.is_finite() {
+                return Err(TrainError::NonFiniteLoss {
+                    step: state.step + 1,
+                    value: loss,
+                    last_checkpoint,
+                });
+            }
+            opt.zero_grad();
+            out.terms.total.backward();
+            opt.step();
+            state.step += 1;
+            state.batch_in_epoch += 1;
+            state.adam_steps = opt.steps;
+            let terms = out.terms.named();
+            drop(out);
+            let mut row = format!("{},{},{lr:e},{loss}", state.step, state.epoch);
+            for (_, v) in terms.iter().skip(1) {
+                row.push_str(&format!(",{v}"));
+            }
+            log_rows.push(row);
+            curve.push((state.step, loss));
+
+            let epoch_done = state.batch_in_epoch >= per_epoch;
+            let finished = state.step >= total_steps;
+            if epoch_done {
+                state.epoch += 1;
+                state.batch_in_epoch = 0;
+            }
+            let mut val_report = None;
+            if !val.is_empty()
+                && ((cfg.val_every > 0 && state.step.is_multiple_of(cfg.val_every))
+                    || epoch_done
+                    || finished)
+            {
+                let summary = evaluate(
+                    &model.nets,
+                    &raw,
+                    &val,
+                    &cfg.data,
+                    cfg.val_gt,
+                    cfg.loss.lidar.metres_per_unit(),
+                    device,
+                )?;
+                let line = serde_json::json!({"step": state.step, "val": summary});
+                append_line(&cfg.out_dir.join("val.jsonl"), &line.to_string())?;
+                val_report = Some(summary.clone());
+                last_val = Some(summary);
+            }
+            let mut ckpt = None;
+            if (cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every))
+                || epoch_done
+                || finished
+            {
+                write_log(&log_path, &terms, &log_rows)?;
+                let dir = save_checkpoint(&model, &opt, &state, input_hw)?;
+                ckpt = Some(dir.clone());
+                last_checkpoint = Some(dir);
+            }
+            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+            let done = (state.step - start_step) as f64;
+            let report = StepReport {
+                step: state.step,
+                total_steps,
+                epoch: state.epoch,
+                lr,
+                loss,
+                terms,
+                samples_per_s: done * bs / elapsed,
+                eta_s: elapsed / done * (total_steps - state.step) as f64,
+                val: val_report,
+                checkpoint: ckpt,
+            };
+            if progress(&report).is_break() {
+                stopped = true;
+                break 'epochs;
+            }
+            if finished {
+                break 'epochs;
+            }
+        }
+    }
+    if !stopped {
+        write_log(&log_path, &[], &log_rows)?;
+        if let Err(e) = plot_loss_curve(&curve, &cfg.out_dir.join("loss_curve.png")) {
+            tracing::warn!("loss curve: {e}");
+        }
+    }
+    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+    Ok(TrainSummary {
+        steps: state.step,
+        steps_this_run: state.step - start_step,
+        last_checkpoint,
+        last_val,
+        samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
+        stopped_by_callback: stopped,
+    })
+}
+
+fn append_line(path: &Path, line: &str) -> Result<(), TrainError> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| TrainError::io(path, e))?;
+    writeln!(f, "{line}").map_err(|e| TrainError::io(path, e))
+}
+
+fn write_log(path: &Path, terms: &[(String, f64)], rows: &[String]) -> Result<(), TrainError> {
+    let mut text = String::new();
+    let has_header = rows.first().is_some_and(|r| r.starts_with("step,"));
+    if !has_header {
+        text.push_str("step,epoch,lr,total");
+        for (k, _) in terms.iter().skip(1) {
+            text.push(',');
+            text.push_str(k);
+        }
+        text.push('\n');
+    }
+    for r in rows {
+        text.push_str(r);
+        text.push('\n');
+    }
+    write_file_atomic(path, text.as_bytes())
+}
+
+/// Draws the loss curve (log-free, min–max scaled) as a 640×320 PNG.
+pub fn plot_loss_curve(points: &[(u64, f64)], path: &Path) -> Result<(), TrainError> {
+    let (w, h) = (640u32, 320u32);
+    let mut img = image::RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
+    let finite: Vec<_> = points.iter().filter(|(_, v)| v.is_finite()).collect();
+    if finite.len() >= 2 {
+        let (s0, s1) = (finite[0].0 as f64, finite[finite.len() - 1].0 as f64);
+        let lo = finite.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+        let hi = finite.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+        let span = (hi - lo).max(1e-12);
+        let margin = 10.0;
+        let to_px = |s: u64, v: f64| {
+            let x = margin + (s as f64 - s0) / (s1 - s0).max(1.0) * (w as f64 - 2.0 * margin);
+            let y = margin + (hi - v) / span * (h as f64 - 2.0 * margin);
+            (x, y)
+        };
+        for pair in finite.windows(2) {
+            let (a, b) = (to_px(pair[0].0, pair[0].1), to_px(pair[1].0, pair[1].1));
+            let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+            for i in 0..=n {
+                let t = i as f64 / n as f64;
+                let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+                if x >= 0.0 && y >= 0.0 && (x as u32) < w && (y as u32) < h {
+                    img.put_pixel(x as u32, y as u32, image::Rgb([200, 30, 30]));
+                }
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    image::DynamicImage::ImageRgb8(img)
+        .write_to(
+            &mut std::io::Cursor::new(&mut bytes),
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+    write_file_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn official_schedule_from_batch_size() {
+        let s8 = OptimConfig {
+            batch_size: 8,
+            ..OptimConfig::default()
+        }
+        .schedule();
+        assert_eq!((s8.epochs, s8.lr_step_epochs), (17, 10));
+        assert!((s8.lr - 1e-4).abs() < 1e-12);
+        let s5 = OptimConfig::default().schedule();
+        assert_eq!((s5.epochs, s5.lr_step_epochs), (27, 16));
+        assert!((s5.lr - 6.25e-5).abs() < 1e-12);
+        assert!((s5.lr_at(16) - 6.25e-6).abs() < 1e-15);
+        assert_eq!(s5.lr_at(15), s5.lr);
+    }
+
+    #[test]
+    fn config_json_round_trips_and_rejects_unknown_keys() {
+        let cfg = RunConfig::default();
+        let j = serde_json::to_string(&cfg).unwrap();
+        let back: RunConfig = serde_json::from_str(&j).unwrap();
+        assert_eq!(back, cfg);
+        assert!(serde_json::from_str::<RunConfig>(r#"{"batchsize": 3}"#).is_err());
+        let partial: RunConfig = serde_json::from_str(r#"{"optim": {"batch_size": 8}}"#).unwrap();
+        assert_eq!(partial.optim.schedule().epochs, 17);
+    }
+}
