@@ -1,7 +1,7 @@
 //! Forward time of DepthNet (image + PDR encoders and the fused decoder) and of the RefineNet
 //! decoder (given fused features and the 6-channel maps) at 192×640, batch 1, eval mode, no
 //! grad; CPU unless `FUSIONDEPTH_DEVICE=cuda[:N]`. After criterion's figures it prints a
-//! median-of-10 comparison with the same networks in PyTorch (benches/torch_forward.py) when the
+//! min/median comparison (3 alternating rounds of 10 runs) with the same networks in PyTorch (benches/torch_forward.py) when the
 //! project's torch Python (`.venv-torch`, scripts/setup-torch.sh) is present.
 //!
 //! `cargo bench -p fd-nn --bench forward`
@@ -18,6 +18,7 @@ use tch::{Device, Kind, Tensor};
 const H: i64 = 192;
 const W: i64 = 640;
 const RUNS: usize = 10;
+const ROUNDS: usize = 3;
 
 struct Setup {
     model: FusionModel,
@@ -29,6 +30,12 @@ struct Setup {
 }
 
 fn setup() -> Setup {
+    if let Some(n) = std::env::var("FUSIONDEPTH_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        tch::set_num_threads(n);
+    }
     let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
     tch::manual_seed(0);
     let arch = Architecture {
@@ -92,7 +99,9 @@ fn refinenet(s: &Setup) {
     sync(s.device);
 }
 
-fn median_ms(f: impl Fn()) -> f64 {
+/// `(min, median)` in ms over `RUNS` runs after 3 warm-ups. On a shared machine other load only
+/// adds time, so the minimum is the fairer figure for a ratio; the median is the typical one.
+fn timings_ms(f: impl Fn()) -> (f64, f64) {
     for _ in 0..3 {
         f();
     }
@@ -104,7 +113,7 @@ fn median_ms(f: impl Fn()) -> f64 {
         })
         .collect();
     t.sort_by(f64::total_cmp);
-    (t[RUNS / 2 - 1] + t[RUNS / 2]) / 2.0
+    (t[0], t[RUNS / 2])
 }
 
 fn torch_python() -> Option<std::path::PathBuf> {
@@ -112,21 +121,9 @@ fn torch_python() -> Option<std::path::PathBuf> {
     p.is_file().then_some(p)
 }
 
-fn compare(s: &Setup) {
-    let threads = tch::get_num_threads();
-    let ours = (median_ms(|| depthnet(s)), median_ms(|| refinenet(s)));
-    println!(
-        "\nfd-nn forward, {H}×{W}, batch 1, {:?}, {threads} threads, median of {RUNS}:",
-        s.device
-    );
-    let Some(py) = torch_python().filter(|_| s.device == Device::Cpu) else {
-        println!(
-            "  DepthNet  {:8.1} ms\n  RefineNet {:8.1} ms",
-            ours.0, ours.1
-        );
-        println!("  (no PyTorch comparison: CPU only, and needs .venv-torch from scripts/setup-torch.sh)");
-        return;
-    };
+/// PyTorch's `(depth, refine)` `(min, median)` ms and its version, when its Python is present.
+fn torch_timings(threads: i32) -> Option<((f64, f64), (f64, f64), String)> {
+    let py = torch_python()?;
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/torch_forward.py");
     let out = Command::new(py)
         .args(["-W", "ignore"])
@@ -137,46 +134,70 @@ fn compare(s: &Setup) {
             W.to_string(),
             RUNS.to_string(),
         ])
-        .output();
-    let theirs = out
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| serde_json::from_slice::<serde_json::Value>(&o.stdout).ok())
-        .and_then(|j| {
-            Some((
-                j["depthnet_ms"].as_f64()?,
-                j["refinenet_ms"].as_f64()?,
-                j["torch"].as_str()?.to_owned(),
-            ))
-        });
-    match theirs {
+        .output()
+        .ok()?;
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    let pair = |k: &str| Some((j[k]["min"].as_f64()?, j[k]["median"].as_f64()?));
+    Some((
+        pair("depthnet_ms")?,
+        pair("refinenet_ms")?,
+        j["torch"].as_str()?.to_owned(),
+    ))
+}
+
+/// Element-wise (min of mins, min of medians) over rounds.
+fn best(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    (a.0.min(b.0), a.1.min(b.1))
+}
+
+fn compare(s: &Setup) {
+    let threads = tch::get_num_threads();
+    // Alternate tch and PyTorch in a few rounds so a burst of other load on a shared machine
+    // does not land on one side only.
+    let inf = (f64::INFINITY, f64::INFINITY);
+    let (mut depth, mut refine) = (inf, inf);
+    let mut torch: Option<((f64, f64), (f64, f64), String)> = None;
+    for _ in 0..ROUNDS {
+        depth = best(depth, timings_ms(|| depthnet(s)));
+        refine = best(refine, timings_ms(|| refinenet(s)));
+        if s.device == Device::Cpu {
+            if let Some((d, r, v)) = torch_timings(threads) {
+                torch = Some(match torch {
+                    Some((d0, r0, _)) => (best(d0, d), best(r0, r), v),
+                    None => (d, r, v),
+                });
+            }
+        }
+    }
+    println!(
+        "\nforward at {H}×{W}, batch 1, {:?}, {threads} threads, best of {ROUNDS} rounds × {RUNS} runs (min / median ms):",
+        s.device
+    );
+    match torch {
         Some((d, r, version)) => {
             println!(
-                "  {:10} {:>10} {:>14} {:>7}",
-                "", "tch (ms)", "PyTorch (ms)", "ratio"
+                "  {:10} {:>18} {:>18} {:>12}",
+                "", "tch", "PyTorch", "ratio(min)"
             );
-            println!(
-                "  {:10} {:>10.1} {:>14.1} {:>7.2}",
-                "DepthNet",
-                ours.0,
-                d,
-                ours.0 / d
-            );
-            println!(
-                "  {:10} {:>10.1} {:>14.1} {:>7.2}",
-                "RefineNet",
-                ours.1,
-                r,
-                ours.1 / r
-            );
-            println!("  (PyTorch {version}, same threads; ratio = tch / PyTorch, lower is faster)");
+            for (name, ours, py) in [("DepthNet", depth, d), ("RefineNet", refine, r)] {
+                println!(
+                    "  {name:10} {:>8.1} / {:>7.1} {:>8.1} / {:>7.1} {:>12.2}",
+                    ours.0,
+                    ours.1,
+                    py.0,
+                    py.1,
+                    ours.0 / py.0
+                );
+            }
+            println!("  (PyTorch {version} from .venv-torch, same threads; ratio = tch / PyTorch)");
         }
         None => {
+            for (name, ours) in [("DepthNet", depth), ("RefineNet", refine)] {
+                println!("  {name:10} {:>8.1} / {:>7.1}", ours.0, ours.1);
+            }
             println!(
-                "  DepthNet  {:8.1} ms\n  RefineNet {:8.1} ms",
-                ours.0, ours.1
+                "  (no PyTorch comparison: needs CPU and .venv-torch from scripts/setup-torch.sh)"
             );
-            println!("  (PyTorch comparison failed to run: {})", script.display());
         }
     }
 }

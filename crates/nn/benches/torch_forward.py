@@ -1,6 +1,6 @@
 """PyTorch counterpart of crates/nn/benches/forward.rs: the same networks (written from the
 architecture description in shared/reference, not from the reference code), the same input sizes,
-eval mode, no_grad; prints one JSON line with median milliseconds.
+eval mode, no_grad; prints one JSON line with min and median milliseconds.
 
   torch_forward.py THREADS HEIGHT WIDTH RUNS
 """
@@ -83,7 +83,7 @@ class Decoder(nn.Module):
         return out
 
 
-def median_ms(fn, runs):
+def timings_ms(fn, runs):
     for _ in range(3):
         fn()
     times = []
@@ -91,7 +91,8 @@ def median_ms(fn, runs):
         t = time.perf_counter()
         fn()
         times.append((time.perf_counter() - t) * 1e3)
-    return statistics.median(times)
+    # The minimum is the least disturbed by other load on a shared machine; the median is typical.
+    return {"min": min(times), "median": statistics.median(times)}
 
 
 def main():
@@ -104,8 +105,8 @@ def main():
     with torch.no_grad():
         fused = [a + b for a, b in zip(enc(color), pdr_enc(pdr))]
         maps = [torch.rand(1, 6, h >> s, w >> s) for s in range(4)]
-        depth_ms = median_ms(lambda: dec([a + b for a, b in zip(enc(color), pdr_enc(pdr))]), runs)
-        refine_ms = median_ms(lambda: refine(fused, maps), runs)
+        depth_ms = timings_ms(lambda: dec([a + b for a, b in zip(enc(color), pdr_enc(pdr))]), runs)
+        refine_ms = timings_ms(lambda: refine(fused, maps), runs)
     print(json.dumps({"torch": torch.__version__, "threads": threads, "depthnet_ms": depth_ms, "refinenet_ms": refine_ms}))
 
 
