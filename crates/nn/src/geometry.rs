@@ -121,7 +121,7 @@ pub fn pixel_grid(h: i64, w: i64, device: Device) -> Tensor {
     Tensor::cat(&[u, v, ones], 0)
 }
 
-/// Camera-frame points `[B,3,H,W]` = depth · (inv_K[:3,:3] · (u, v, 1)ᵀ) at integer pixels.
+/// Camera-frame points `[B,3,H,W]` = depth · (`inv_K[:3,:3]` · (u, v, 1)ᵀ) at integer pixels.
 /// `depth`: `[B,1,H,W]`; `inv_k`: `[B,4,4]` or `[4,4]`.
 pub fn backproject(depth: &Tensor, inv_k: &Tensor) -> Tensor {
     let s = depth.size();

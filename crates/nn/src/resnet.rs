@@ -9,10 +9,10 @@ use tch::Tensor;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Backbone {
-    /// ResNet-18 (BasicBlock ×[2,2,2,2]); the paper's and the fixtures' choice.
+    /// ResNet-18 (BasicBlock × `[2,2,2,2]`); the paper's and the fixtures' choice.
     #[default]
     ResNet18,
-    /// ResNet-50 (Bottleneck ×[3,4,6,3], stride on the 3×3 conv); `options.py`'s default.
+    /// ResNet-50 (Bottleneck × `[3,4,6,3]`, stride on the 3×3 conv); `options.py`'s default.
     ResNet50,
 }
 
@@ -234,7 +234,7 @@ impl ResnetEncoder {
         self.in_channels
     }
 
-    /// `x`: `[B,in_channels,H,W]`, raw (RGB in [0,1], PDR in metres/100 and confidence); the
+    /// `x`: `[B,in_channels,H,W]`, raw (RGB in 0..1, PDR in metres/100 and confidence); the
     /// (x − 0.45)/0.225 normalisation happens here. `train` selects BatchNorm batch statistics.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Features {
         let x = (x - INPUT_MEAN) / INPUT_STD;
