@@ -22,7 +22,7 @@ else
         python3 -m venv "$venv"
     fi
     echo "setup-torch: installing torch==$TORCH_VERSION (about 5 GB, a few minutes)"
-    "$venv/bin/pip" install --disable-pip-version-check --no-input "torch==$TORCH_VERSION"
+    "$venv/bin/pip" install --disable-pip-version-check --no-input --progress-bar off "torch==$TORCH_VERSION"
     have_torch || { echo "setup-torch: torch $TORCH_VERSION still not importable from $py" >&2; exit 1; }
 fi
 

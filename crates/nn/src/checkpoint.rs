@@ -448,6 +448,31 @@ impl FusionModel {
         Ok((model, meta))
     }
 
+    /// Loads either of our checkpoint folders (`checkpoint.json` present) or an official
+    /// weights folder (`encoder.pth` …). For the latter the metadata is synthesised: the
+    /// detected architecture, `height`/`width` from `encoder.pth` (192×640 when absent), the
+    /// official preprocessing, stage 2 when a refine decoder is present. This is what `infer`
+    /// needs to run without flags.
+    pub fn load_any(dir: &Path, device: Device) -> Result<(Self, CheckpointMeta), NnError> {
+        if dir.join(META_FILE).is_file() {
+            return Self::from_checkpoint(dir, device);
+        }
+        let (model, folder) = Self::from_official_dir(dir, device)?;
+        let stage = if folder.arch.refine {
+            Stage::Stage2
+        } else {
+            Stage::Stage1
+        };
+        let mut meta =
+            CheckpointMeta::new(folder.arch, folder.input_hw.unwrap_or([192, 640]), stage);
+        meta.provenance = Some(Provenance {
+            kind: "official".into(),
+            sources: vec![dir.display().to_string()],
+            note: None,
+        });
+        Ok((model, meta))
+    }
+
     /// Writes `weights.safetensors` (all variables, f32, keys `<stem>.<PyTorch key>`) and then
     /// `checkpoint.json` into `dir` (created if needed), each through a temp file and a rename.
     pub fn save_checkpoint(&self, dir: &Path, meta: &CheckpointMeta) -> Result<(), NnError> {
@@ -461,33 +486,13 @@ impl FusionModel {
             path: dir.to_owned(),
             source,
         })?;
-        let vars: BTreeMap<String, Tensor> = self.vs.variables().into_iter().collect();
-        let mut buffers: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(vars.len());
-        for (k, v) in vars {
-            let t = v
-                .detach()
-                .to_device(Device::Cpu)
-                .to_kind(Kind::Float)
-                .contiguous();
-            let numel = t.numel();
-            let mut bytes = vec![0u8; numel * 4];
-            t.f_copy_data_u8(&mut bytes, numel)?;
-            let shape = t.size().iter().map(|&d| d as usize).collect();
-            buffers.push((k, shape, bytes));
-        }
-        let weights = dir.join(WEIGHTS_FILE);
-        let bad = |reason: String| NnError::Safetensors {
-            path: weights.clone(),
-            reason,
-        };
-        let views = buffers
-            .iter()
-            .map(|(k, shape, bytes)| {
-                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes)
-                    .map(|v| (k.clone(), v))
-                    .map_err(|e| bad(e.to_string()))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+        let vars: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .collect::<BTreeMap<_, _>>()
+            .into_iter()
+            .collect();
         let header = HashMap::from([
             ("format".to_owned(), "fusiondepth".to_owned()),
             (
@@ -495,15 +500,55 @@ impl FusionModel {
                 CHECKPOINT_FORMAT_VERSION.to_string(),
             ),
         ]);
-        let bytes =
-            safetensors::tensor::serialize(views, &Some(header)).map_err(|e| bad(e.to_string()))?;
-        write_atomic(&weights, &bytes)?;
+        write_safetensors(&dir.join(WEIGHTS_FILE), &vars, header)?;
         let json = serde_json::to_vec_pretty(meta).map_err(|e| NnError::Meta {
             path: dir.join(META_FILE),
             reason: e.to_string(),
         })?;
         write_atomic(&dir.join(META_FILE), &json)
     }
+}
+
+/// Writes `tensors` (any device; floating ones as f32, others in their own dtype when it is an
+/// integer type safetensors has) to a safetensors file through a temp file and a rename; e.g. to
+/// convert a `.pth` state_dict read with [`read_state_dict`].
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[(String, Tensor)],
+    metadata: HashMap<String, String>,
+) -> Result<(), NnError> {
+    let bad = |reason: String| NnError::Safetensors {
+        path: path.to_owned(),
+        reason,
+    };
+    let mut buffers: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)> =
+        Vec::with_capacity(tensors.len());
+    for (k, v) in tensors {
+        let (kind, dtype) = match v.kind() {
+            Kind::Int64 => (Kind::Int64, safetensors::Dtype::I64),
+            Kind::Int => (Kind::Int, safetensors::Dtype::I32),
+            Kind::Uint8 => (Kind::Uint8, safetensors::Dtype::U8),
+            Kind::Bool => (Kind::Bool, safetensors::Dtype::BOOL),
+            _ => (Kind::Float, safetensors::Dtype::F32),
+        };
+        let t = v.detach().to_device(Device::Cpu).to_kind(kind).contiguous();
+        let numel = t.numel();
+        let mut bytes = vec![0u8; numel * kind.elt_size_in_bytes()];
+        t.f_copy_data_u8(&mut bytes, numel)?;
+        let shape = t.size().iter().map(|&d| d as usize).collect();
+        buffers.push((k.clone(), dtype, shape, bytes));
+    }
+    let views = buffers
+        .iter()
+        .map(|(k, dtype, shape, bytes)| {
+            safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes)
+                .map(|v| (k.clone(), v))
+                .map_err(|e| bad(e.to_string()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let bytes =
+        safetensors::tensor::serialize(views, &Some(metadata)).map_err(|e| bad(e.to_string()))?;
+    write_atomic(path, &bytes)
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
@@ -753,6 +798,64 @@ mod tests {
             err.contains("checkpoint.json") && err.contains("99"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn imagenet_init_copies_tiles_and_skips_conv1_as_the_reference() {
+        // A torchvision-layout ResNet-18 state_dict (keys without any prefix, plus fc.*).
+        let src_vs = nn::VarStore::new(Device::Cpu);
+        let _ = crate::resnet::ResnetEncoder::new(&(src_vs.root() / "x"), Backbone::ResNet18, 3);
+        let mut tv: Vec<(String, Tensor)> = src_vs
+            .variables()
+            .into_iter()
+            .map(|(k, v)| (k["x.encoder.".len()..].to_owned(), v))
+            .collect();
+        tv.push((
+            "fc.weight".into(),
+            Tensor::zeros([1000, 512], (Kind::Float, Device::Cpu)),
+        ));
+        tv.push((
+            "fc.bias".into(),
+            Tensor::zeros([1000], (Kind::Float, Device::Cpu)),
+        ));
+        tv.push((
+            "bn1.num_batches_tracked".into(),
+            Tensor::zeros([], (Kind::Int64, Device::Cpu)),
+        ));
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("resnet18.safetensors");
+        write_safetensors(&file, &tv, HashMap::new()).unwrap();
+
+        let mut model = FusionModel::new(Architecture::default(), Device::Cpu);
+        let fresh_pdr_conv1 = model.vs.variables()["beam_encoder.encoder.conv1.weight"].copy();
+        model.load_imagenet(&file).unwrap();
+        let v = model.vs.variables();
+        let w = &src_vs.variables()["x.encoder.conv1.weight"];
+        assert!(v["encoder.encoder.conv1.weight"].equal(w));
+        assert!(v["pose_encoder.encoder.conv1.weight"].equal(&(Tensor::cat(&[w, w], 1) / 2.0)));
+        assert!(v["beam_encoder.encoder.conv1.weight"].equal(&fresh_pdr_conv1));
+        let l = &src_vs.variables()["x.encoder.layer3.1.bn2.running_var"];
+        for stem in [
+            "encoder",
+            "beam_encoder",
+            "pose_encoder",
+            "beam_encoder_pose",
+        ] {
+            assert!(
+                v[&format!("{stem}.encoder.layer3.1.bn2.running_var")].equal(l),
+                "{stem}"
+            );
+        }
+        // A ResNet-50 file for a ResNet-18 model is refused with the file named.
+        let mut wrong = FusionModel::new(
+            Architecture {
+                backbone: Backbone::ResNet50,
+                ..Architecture::default()
+            },
+            Device::Cpu,
+        );
+        let err = wrong.load_imagenet(&file).unwrap_err().to_string();
+        assert!(err.contains("resnet18.safetensors"), "{err}");
     }
 
     #[test]

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::Command;
 
 use common::*;
-use fd_nn::checkpoint::{read_safetensors, read_state_dict, OfficialFolder};
+use fd_nn::checkpoint::{read_safetensors, read_state_dict, OfficialFolder, Stage};
 use fd_nn::nets::DepthInput;
 use fd_nn::pth::{read_pth, PthEntry, Value};
 use fd_nn::raw::DType;
@@ -161,9 +161,11 @@ fn official_pth_folder_loads_and_reproduces_the_fused_disparities() {
     {
         return;
     }
-    let (model, folder) = FusionModel::from_official_dir(tmp.path(), device()).unwrap();
-    assert_eq!(folder.arch, Architecture::default());
-    assert_eq!(folder.input_hw, Some([96, 320]));
+    // `infer` loads any folder without flags: architecture and input size come from the files.
+    let (model, meta) = FusionModel::load_any(tmp.path(), device()).unwrap();
+    assert_eq!(meta.architecture, Architecture::default());
+    assert_eq!(meta.input_hw, [96, 320]);
+    assert_eq!(meta.stage, Stage::Stage2);
     let x = inputs(&dir);
     let want = eval_outputs(&dir);
     let fwd = tch::no_grad(|| {
