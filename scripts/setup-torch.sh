@@ -11,7 +11,7 @@ venv="$root/.venv-torch"
 py="$venv/bin/python"
 
 have_torch() {
-    [ -x "$py" ] && "$py" -c "import torch; assert torch.__version__.startswith('$TORCH_VERSION')" 2>/dev/null
+    [ -x "$py" ] && "$py" -W ignore -c "import torch; assert torch.__version__.startswith('$TORCH_VERSION')" 2>/dev/null
 }
 
 if have_torch; then
@@ -26,7 +26,7 @@ else
     have_torch || { echo "setup-torch: torch $TORCH_VERSION still not importable from $py" >&2; exit 1; }
 fi
 
-torch_dir="$("$py" -c 'import os, torch; print(os.path.dirname(torch.__file__))')"
+torch_dir="$("$py" -W ignore -c 'import os, torch; print(os.path.dirname(torch.__file__))' 2>/dev/null)"
 if [ ! -f "$torch_dir/lib/libtorch_cpu.so" ]; then
     echo "setup-torch: $torch_dir/lib/libtorch_cpu.so not found" >&2
     exit 1

@@ -121,8 +121,13 @@ fn torch_python() -> Option<std::path::PathBuf> {
     p.is_file().then_some(p)
 }
 
-/// PyTorch's `(depth, refine)` `(min, median)` ms and its version, when its Python is present.
-fn torch_timings(threads: i32) -> Option<((f64, f64), (f64, f64), String)> {
+/// `(min, median)` ms.
+type MinMedian = (f64, f64);
+/// PyTorch's DepthNet and RefineNet timings and its version.
+type TorchTimings = (MinMedian, MinMedian, String);
+
+/// PyTorch's timings, when its Python is present.
+fn torch_timings(threads: i32) -> Option<TorchTimings> {
     let py = torch_python()?;
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/torch_forward.py");
     let out = Command::new(py)
@@ -156,7 +161,7 @@ fn compare(s: &Setup) {
     // does not land on one side only.
     let inf = (f64::INFINITY, f64::INFINITY);
     let (mut depth, mut refine) = (inf, inf);
-    let mut torch: Option<((f64, f64), (f64, f64), String)> = None;
+    let mut torch: Option<TorchTimings> = None;
     for _ in 0..ROUNDS {
         depth = best(depth, timings_ms(|| depthnet(s)));
         refine = best(refine, timings_ms(|| refinenet(s)));
