@@ -324,3 +324,54 @@ impl FusionNets {
         Ok(RefineForward { initial, maps, out })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn every_fusion_mode_builds_and_decodes() {
+        let opts = (Kind::Float, Device::Cpu);
+        let color = Tensor::rand([1, 3, 64, 96], opts);
+        let pdr = Tensor::rand([1, 2, 64, 96], opts);
+        let lidar = Tensor::rand([1, 1, 64, 96], opts);
+        for fusion in [
+            Fusion::Feature,
+            Fusion::ImageOnly,
+            Fusion::InputSparse,
+            Fusion::InputPdr,
+            Fusion::Output,
+        ] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = DepthNet::new(&vs.root(), Backbone::ResNet18, fusion);
+            let v = vs.variables();
+            let conv1 = v["encoder.encoder.conv1.weight"].size()[1];
+            assert_eq!(conv1, fusion.image_encoder_channels(), "{fusion:?}");
+            assert_eq!(
+                v.contains_key("beam_encoder.encoder.conv1.weight"),
+                fusion == Fusion::Feature,
+                "{fusion:?}"
+            );
+            let head_in = v["depth.decoder.10.conv.weight"].size()[1];
+            assert_eq!(head_in, if fusion == Fusion::Output { 18 } else { 16 });
+            let input = DepthInput {
+                color: &color,
+                pdr: Some(&pdr),
+                lidar_div100: Some(&lidar),
+            };
+            let out = tch::no_grad(|| net.forward_t(&input, false)).unwrap();
+            assert_eq!(out.out.disp[0].size(), vec![1, 1, 64, 96], "{fusion:?}");
+            assert_eq!(out.pdr.is_some(), fusion == Fusion::Feature);
+            // Modes that read the PDR (or the sparse map) must change their output with it.
+            let input2 = DepthInput {
+                color: &color,
+                pdr: Some(&(&pdr * 0.5)),
+                lidar_div100: Some(&(&lidar * 0.5)),
+            };
+            let out2 = tch::no_grad(|| net.forward_t(&input2, false)).unwrap();
+            let changed = !out.out.disp[0].equal(&out2.out.disp[0]);
+            assert_eq!(changed, fusion != Fusion::ImageOnly, "{fusion:?}");
+        }
+    }
+}
