@@ -1,1 +1,41 @@
-//! Graph-based depth correction (GDC).
+//! Graph-based depth correction (GDC): Pseudo-LiDAR++'s correction of a dense depth prediction
+//! with sparse LiDAR, as FusionDepth uses it to make its distillation targets.
+//!
+//! The algorithm (`shared/reference/gdc-and-eval.md` §2), in the rectified camera frame
+//! (x right, y down, z forward, metres):
+//! 1. Lift every pixel of the prediction and of the LiDAR map with integer pixel coordinates.
+//!    Pseudo-LiDAR points inside the region box and the pitch band are *considered*; LiDAR
+//!    pixels inside the box whose pseudo-LiDAR point is considered and agrees within 2 m become
+//!    *anchors*; the other considered pixels are *free*.
+//! 2. k = 10 nearest neighbours (self excluded) of every free/anchor point, in 3-D, at the
+//!    *predicted* positions ([`kiddo`] k-d tree, exact).
+//! 3. Reconstruction weights from the predicted depths only, in closed form (O(k) per point).
+//! 4. Minimise ‖(I − W)·[x; g]‖² over the free depths x with the anchors clamped to the LiDAR g,
+//!    by CG on the normal equations from x = prediction with SciPy's legacy stopping rule
+//!    (early stopping is part of the method: solving to convergence is worse).
+//! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
+//!
+//! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`], and
+//! [`build_graph`] for stage-by-stage parity checks.
+#![warn(missing_docs)]
+
+mod calib;
+mod cg;
+mod correct;
+mod error;
+mod knn;
+mod linalg;
+mod masks;
+mod params;
+mod system;
+mod weights;
+
+pub use calib::GdcCalib;
+pub use cg::CgReport;
+pub use correct::{
+    build_graph, correct, correct_batch, correct_subsampled, GdcFrame, GdcGraph, GdcOutput,
+    GdcStatus, GdcTimings,
+};
+pub use error::GdcError;
+pub use masks::GdcMasks;
+pub use params::{DegeneratePolicy, GdcParams, RegionFilter};

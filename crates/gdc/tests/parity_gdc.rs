@@ -1,0 +1,280 @@
+//! Parity with the Pseudo-LiDAR++ `GDC()` outputs in `shared/fixtures/gdc/` (README there: the
+//! inputs, the parameter sets, and the suggested tolerances used below).
+
+use fd_gdc::{build_graph, correct, correct_subsampled, GdcCalib, GdcOutput, GdcParams, GdcStatus};
+use fd_geom::{DepthMap, ImageSize};
+use fd_testutil::{fixture_dir, read_npy};
+use std::path::{Path, PathBuf};
+
+/// One fixture resolution: inputs and calibration.
+struct Frame {
+    dir: PathBuf,
+    res: &'static str,
+    pred: DepthMap,
+    lidar: DepthMap,
+    calib: GdcCalib,
+}
+
+impl Frame {
+    fn load(dir: &Path, res: &'static str) -> Self {
+        let pred = read_npy(&dir.join(format!("pred_depth_{res}.npy")));
+        let lidar = read_npy(&dir.join(format!("lidar4_depth_{res}.npy")));
+        let size = ImageSize::new(pred.shape[1], pred.shape[0]);
+        // The fixtures mark "no return" with −1; our maps use ≤ 0 (0 by convention).
+        let lidar: Vec<f32> = lidar.f32().into_iter().map(|v| v.max(0.0)).collect();
+        let meta: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("meta.json")).expect("meta.json"),
+        )
+        .expect("meta.json parses");
+        let p: Vec<Vec<f64>> = serde_json::from_value(meta[res]["P"].clone()).expect("P");
+        let p = [
+            [p[0][0], p[0][1], p[0][2], p[0][3]],
+            [p[1][0], p[1][1], p[1][2], p[1][3]],
+            [p[2][0], p[2][1], p[2][2], p[2][3]],
+        ];
+        let calib = GdcCalib::from_p_rect(&p).expect("calibration");
+        for key in ["f_u", "f_v", "c_u", "c_v", "b_x", "b_y"] {
+            let ours = match key {
+                "f_u" => calib.f_u,
+                "f_v" => calib.f_v,
+                "c_u" => calib.c_u,
+                "c_v" => calib.c_v,
+                "b_x" => calib.b_x,
+                _ => calib.b_y,
+            };
+            let theirs = meta[res][key].as_f64().expect("calib value");
+            assert!(
+                (ours - theirs).abs() <= 1e-12 * theirs.abs().max(1.0),
+                "{res} {key}"
+            );
+        }
+        Self {
+            dir: dir.to_path_buf(),
+            res,
+            pred: DepthMap::from_vec(size, pred.f32()).expect("pred"),
+            lidar: DepthMap::from_vec(size, lidar).expect("lidar"),
+            calib,
+        }
+    }
+
+    fn npy(&self, stem: &str) -> Vec<f64> {
+        read_npy(&self.dir.join(format!("{stem}_{}.npy", self.res))).data
+    }
+
+    fn bool_npy(&self, stem: &str) -> Vec<bool> {
+        self.npy(stem).into_iter().map(|v| v != 0.0).collect()
+    }
+}
+
+fn frames() -> Option<Vec<Frame>> {
+    let dir = fixture_dir("gdc")?;
+    Some(vec![
+        Frame::load(&dir, "192x640"),
+        Frame::load(&dir, "352x1216"),
+    ])
+}
+
+/// Max and mean |ours − reference| over all pixels, and over pixels where either differs.
+struct Diff {
+    max: f64,
+    mean_all: f64,
+    changed: usize,
+}
+
+fn diff(ours: &DepthMap, reference: &[f64], no_value_is_minus_one: bool) -> Diff {
+    let mut max = 0.0f64;
+    let mut sum = 0.0;
+    let mut changed = 0;
+    for (&a, &b) in ours.as_slice().iter().zip(reference) {
+        let b = if no_value_is_minus_one && b == -1.0 {
+            0.0
+        } else {
+            b
+        };
+        let d = (f64::from(a) - b).abs();
+        assert!(d.is_finite(), "non-finite output");
+        max = max.max(d);
+        sum += d;
+        changed += usize::from(d > 0.0);
+    }
+    Diff {
+        max,
+        mean_all: sum / reference.len() as f64,
+        changed,
+    }
+}
+
+fn report(what: &str, out: &GdcOutput, d: &Diff) {
+    eprintln!(
+        "{what}: {} iterations (rel. residual {:.3e}), max |diff| {:.4e} m, mean {:.3e} m, {} px differ; \
+         timings {:?}",
+        out.cg.iterations,
+        out.cg.relative_residual(),
+        d.max,
+        d.mean_all,
+        d.changed,
+        out.timings
+    );
+}
+
+#[test]
+fn masks_match_exactly() {
+    let Some(frames) = frames() else { return };
+    let params = GdcParams::fusiondepth_beams();
+    for f in &frames {
+        let g = build_graph(&f.pred, &f.lidar, &f.calib, &params, None).expect("graph");
+        assert_eq!(
+            g.masks.free,
+            f.bool_npy("pred_mask_fusiondepth"),
+            "{} free",
+            f.res
+        );
+        assert_eq!(
+            g.masks.anchor,
+            f.bool_npy("gt_mask_fusiondepth"),
+            "{} anchors",
+            f.res
+        );
+    }
+    // Counts quoted in the fixture README: 18 236 / 800 and 68 837 / 810.
+    let g = build_graph(
+        &frames[0].pred,
+        &frames[0].lidar,
+        &frames[0].calib,
+        &params,
+        None,
+    )
+    .unwrap();
+    assert_eq!(
+        (g.masks.free_count(), g.masks.anchor_count()),
+        (18_236, 800)
+    );
+}
+
+#[test]
+fn neighbour_sets_and_weights_match() {
+    let Some(frames) = frames() else { return };
+    let f = &frames[0];
+    let g = build_graph(
+        &f.pred,
+        &f.lidar,
+        &f.calib,
+        &GdcParams::fusiondepth_beams(),
+        None,
+    )
+    .unwrap();
+    let knn = f.npy("knn_neighbors_fusiondepth");
+    let lle = f.npy("lle_weights_fusiondepth");
+    let k = g.k;
+    assert_eq!(knn.len(), g.n_points() * k);
+    assert_eq!(g.degenerate_rows, 0);
+    let weights = g.weights();
+    let mut worst_w = 0.0f64;
+    for i in 0..g.n_points() {
+        let ours = &g.neighbors[i * k..(i + 1) * k];
+        let theirs: Vec<u32> = knn[i * k..(i + 1) * k].iter().map(|&v| v as u32).collect();
+        let mut a = ours.to_vec();
+        let mut b = theirs.clone();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b, "neighbour set of point {i}");
+        // Weights compared per neighbour, so the order among equal distances cannot matter.
+        for (slot, &j) in theirs.iter().enumerate() {
+            let pos = ours.iter().position(|&o| o == j).expect("same set");
+            worst_w = worst_w.max((weights[i * k + pos] - lle[i * k + slot]).abs());
+        }
+    }
+    eprintln!("max |weight diff| {worst_w:e}");
+    assert!(worst_w <= 1e-9, "max |weight diff| {worst_w:e}");
+}
+
+#[test]
+fn thirty_iterations_match_tightly() {
+    let Some(frames) = frames() else { return };
+    let f = &frames[0];
+    let params = GdcParams {
+        max_iters: Some(30),
+        ..GdcParams::fusiondepth_beams()
+    };
+    let out = correct(&f.pred, &f.lidar, &f.calib, &params).unwrap();
+    let d = diff(
+        &out.depth_m,
+        &f.npy("gdc_out_fusiondepth_fixed30iters"),
+        false,
+    );
+    report("fixed 30", &out, &d);
+    assert_eq!(out.cg.iterations, 30);
+    assert!(d.max <= 1e-4, "max |diff| {} m", d.max);
+}
+
+/// Iterations quoted in the fixture README for the official runs, and for `plpp_batch`.
+const OFFICIAL_ITERS: [usize; 2] = [70, 122];
+const PLPP_ITERS: [usize; 2] = [65, 96];
+
+#[test]
+fn official_stopping_rule_matches_within_blas_noise() {
+    let Some(frames) = frames() else { return };
+    let params = GdcParams::fusiondepth_beams();
+    for (f, iters) in frames.iter().zip(OFFICIAL_ITERS) {
+        let out = correct(&f.pred, &f.lidar, &f.calib, &params).unwrap();
+        assert_eq!(out.status, GdcStatus::Corrected);
+        assert!(out.cg.converged);
+        let d = diff(&out.depth_m, &f.npy("gdc_out_fusiondepth"), false);
+        report(f.res, &out, &d);
+        assert!(
+            out.cg.iterations.abs_diff(iters) <= 3,
+            "{}: {} iterations",
+            f.res,
+            out.cg.iterations
+        );
+        assert!(d.max <= 0.15, "{}: max |diff| {}", f.res, d.max);
+        assert!(d.mean_all <= 0.01, "{}: mean |diff| {}", f.res, d.mean_all);
+    }
+}
+
+#[test]
+fn plpp_batch_with_the_given_subsample_mask() {
+    let Some(frames) = frames() else { return };
+    let params = GdcParams::plpp_batch();
+    for (f, iters) in frames.iter().zip(PLPP_ITERS) {
+        let mask = f.bool_npy("subsample_mask_plpp_batch");
+        assert!(correct(&f.pred, &f.lidar, &f.calib, &params).is_err());
+        let out = correct_subsampled(&f.pred, &f.lidar, &f.calib, &params, &mask).unwrap();
+        let d = diff(&out.depth_m, &f.npy("gdc_out_plpp_batch"), true);
+        report(&format!("plpp {}", f.res), &out, &d);
+        assert!(
+            out.cg.iterations.abs_diff(iters) <= 3,
+            "{}: {} iterations",
+            f.res,
+            out.cg.iterations
+        );
+        assert!(d.max <= 0.15, "{}: max |diff| {}", f.res, d.max);
+        assert!(d.mean_all <= 0.01, "{}: mean |diff| {}", f.res, d.mean_all);
+    }
+}
+
+fn tight(frame_index: usize) {
+    let Some(frames) = frames() else { return };
+    let f = &frames[frame_index];
+    let params = GdcParams {
+        recon_tol: 1e-12,
+        ..GdcParams::fusiondepth_beams()
+    };
+    let out = correct(&f.pred, &f.lidar, &f.calib, &params).unwrap();
+    let d = diff(&out.depth_m, &f.npy("gdc_out_fusiondepth_tight"), false);
+    report(&format!("tight {}", f.res), &out, &d);
+    assert!(out.cg.converged);
+    assert!(d.max <= 0.5, "max |diff| {}", d.max);
+    assert!(d.mean_all <= 0.01, "mean |diff| {}", d.mean_all);
+}
+
+#[test]
+fn tight_tolerance_192x640() {
+    tight(0);
+}
+
+#[test]
+#[ignore = "28 000 CG iterations at 352x1216: several seconds even in release; run with --ignored"]
+fn tight_tolerance_352x1216() {
+    tight(1);
+}
