@@ -106,10 +106,12 @@ impl PoseNet {
         pdr_pair: Option<&Tensor>,
         train: bool,
     ) -> PoseOut {
-        let mut f = self.rgb_encoder.forward_t(rgb_pair, train).f[4].shallow_clone();
-        if let (Some(enc), Some(pdr)) = (&self.pdr_encoder, pdr_pair) {
-            f += &enc.forward_t(pdr, train).f[4];
-        }
+        let rgb = self.rgb_encoder.forward_t(rgb_pair, train).f[4].shallow_clone();
+        // Out of place: `+=` would overwrite a ReLU output autograd saved and break backward().
+        let f = match (&self.pdr_encoder, pdr_pair) {
+            (Some(enc), Some(pdr)) => &rgb + &enc.forward_t(pdr, train).f[4],
+            _ => rgb,
+        };
         self.decoder.forward(&f)
     }
 
