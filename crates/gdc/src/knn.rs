@@ -39,7 +39,7 @@ const HINT_MAX_AREA_PX: usize = 64 * 64;
 /// Enlargements of the radius before falling back to the k-d tree.
 const MAX_ROUNDS: usize = 6;
 /// The previous point's k-th distance times this is the next point's first guess.
-const HINT_MARGIN: f64 = 1.15;
+const HINT_MARGIN: f64 = 1.3;
 /// Slack (pixels) on projected spans for rounding in lifting and re-projection (~1e-9 px).
 const PIXEL_TOLERANCE: f64 = 1e-4;
 /// Pixels per depth-range block of a row.

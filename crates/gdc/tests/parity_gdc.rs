@@ -278,3 +278,82 @@ fn tight_tolerance_192x640() {
 fn tight_tolerance_352x1216() {
     tight(1);
 }
+
+/// Band MAE vs `true_depth` before and after GDC (fixture `tol_sweep.jsonl`, recon_tol 5e-4:
+/// 1.2198 → 0.8611 m at 192x640 over considered pixels without LiDAR; `timings.jsonl`: 1.2327 →
+/// 0.8671 m over the corrected pixels), and the correction pulls free pixels next to an anchor
+/// towards that anchor's LiDAR depth.
+#[test]
+fn gdc_moves_depth_towards_the_lidar() {
+    let Some(frames) = frames() else { return };
+    let f = &frames[0];
+    let truth = f.npy("true_depth");
+    let out = correct(&f.pred, &f.lidar, &f.calib, &GdcParams::fusiondepth_beams()).unwrap();
+    let (pred, lidar, corrected) = (
+        f.pred.as_slice(),
+        f.lidar.as_slice(),
+        out.depth_m.as_slice(),
+    );
+
+    let mae = |pixels: &dyn Fn(usize) -> bool, map: &[f32]| {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (i, &t) in truth.iter().enumerate() {
+            if pixels(i) {
+                sum += (f64::from(map[i]) - t).abs();
+                n += 1;
+            }
+        }
+        sum / n as f64
+    };
+    let band_without_lidar = |i: usize| out.masks.free[i] && lidar[i] <= 0.0;
+    let corrected_px = |i: usize| out.masks.free[i];
+    let (band_before, band_after) = (
+        mae(&band_without_lidar, pred),
+        mae(&band_without_lidar, corrected),
+    );
+    let (px_before, px_after) = (mae(&corrected_px, pred), mae(&corrected_px, corrected));
+    eprintln!("band MAE {band_before:.4} -> {band_after:.4}; corrected px {px_before:.4} -> {px_after:.4}");
+    // Same inputs, same pixel sets: the "before" figures must match the fixture exactly.
+    assert!(
+        (band_before - 1.2198140621185303).abs() < 1e-4,
+        "{band_before}"
+    );
+    assert!((px_before - 1.2327032089233398).abs() < 1e-4, "{px_before}");
+    // After: within CG-rounding noise of the reference's 0.8611 / 0.8671.
+    assert!(
+        (band_after - 0.8610944747924805).abs() < 0.01,
+        "{band_after}"
+    );
+    assert!((px_after - 0.8671319484710693).abs() < 0.01, "{px_after}");
+
+    // Free 4-neighbours of anchors: |depth − that anchor's LiDAR| shrinks.
+    let (w, h) = (f.pred.width(), f.pred.height());
+    let (mut before, mut after, mut pairs) = (0.0f64, 0.0f64, 0usize);
+    for (a, _) in out.masks.anchor.iter().enumerate().filter(|(_, &m)| m) {
+        let (r, c) = (a / w, a % w);
+        let around = [
+            (r.wrapping_sub(1), c),
+            (r + 1, c),
+            (r, c.wrapping_sub(1)),
+            (r, c + 1),
+        ];
+        for (nr, nc) in around {
+            if nr < h && nc < w && out.masks.free[nr * w + nc] {
+                let q = nr * w + nc;
+                before += f64::from((pred[q] - lidar[a]).abs());
+                after += f64::from((corrected[q] - lidar[a]).abs());
+                pairs += 1;
+            }
+        }
+    }
+    eprintln!(
+        "{pairs} anchor-neighbour pairs: mean gap {:.4} -> {:.4}",
+        before / pairs as f64,
+        after / pairs as f64
+    );
+    assert!(pairs > 500);
+    assert!(
+        after < 0.8 * before,
+        "anchor-neighbour gap {before} -> {after}"
+    );
+}
