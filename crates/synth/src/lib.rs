@@ -31,7 +31,7 @@ pub use camera::{kitti_calibration, PinholeCamera, NATIVE_SIZE};
 pub use config::{SplitFrames, SynthConfig};
 pub use scene::{RenderedView, Scene};
 
-use fd_geom::{DepthMap, ImageSize};
+use fd_geom::ImageSize;
 use fd_kitti::atomic::{write_atomic, write_bytes_atomic};
 use fd_kitti::split::write_split;
 use fd_kitti::timestamps::{write_timestamps, Timestamp};
@@ -146,21 +146,6 @@ impl SynthDrive {
     }
 }
 
-/// Writes a dense depth map as a little-endian `<f4` `.npy` of shape (H, W), atomically.
-pub fn write_depth_npy(path: &Path, depth: &DepthMap) -> Result<(), SynthError> {
-    use npyz::WriterBuilder;
-    write_atomic(path, |w| {
-        let mut writer = npyz::WriteOptions::<f32>::new()
-            .default_dtype()
-            .shape(&[depth.height() as u64, depth.width() as u64])
-            .writer(w)
-            .begin_nd()?;
-        writer.extend(depth.as_slice().iter().copied())?;
-        writer.finish()
-    })?;
-    Ok(())
-}
-
 /// Writes RGB8 pixels as a PNG, atomically.
 fn write_png(path: &Path, rgb: &[u8], size: ImageSize) -> Result<(), SynthError> {
     use image::ImageEncoder;
@@ -262,7 +247,7 @@ pub fn generate_drive(
         for cam in [Camera::Left, Camera::Right] {
             let view = scene.render_frame(frame, cam)?;
             write_png(&result.image_path(cam, frame), &view.rgb, view.size())?;
-            write_depth_npy(&result.gt_depth_path(cam, frame), &view.depth_m)?;
+            fd_kitti::depth_io::write_depth_npy(&result.gt_depth_path(cam, frame), &view.depth_m)?;
         }
         let cloud = scene.lidar_scan(frame)?;
         fd_kitti::velodyne::write_bin(&result.velodyne_path(frame), &cloud)?;
