@@ -18,9 +18,10 @@ pub fn run(args: SynthArgs) -> Result<()> {
     }
     let drive = generate(&cfg, &args.out)?;
     println!(
-        "wrote {} frames of {} to {}",
+        "wrote {} frames of {}/{} to {}",
         cfg.frames,
-        format!("{}/{}", drive.date, drive.drive),
+        drive.date,
+        drive.drive,
         args.out.display()
     );
     Ok(())
