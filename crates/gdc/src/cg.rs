@@ -123,7 +123,7 @@ pub(crate) fn solve(
 mod tests {
     use super::*;
 
-    use crate::weights::{closed_form_weights, WeightCoefficients};
+    use crate::weights::closed_form_weights;
     use crate::DegeneratePolicy;
 
     /// A chain of 6 points: free 0..4 at positions 0..4 with predicted depths on the ramp
@@ -134,17 +134,16 @@ mod tests {
     const DEPTHS: [f64; 6] = [12.0, 14.0, 16.0, 18.0, 10.0, 20.0];
     const ANCHORS: [f64; 2] = [10.0, 20.0];
 
-    fn chain_coefficients() -> WeightCoefficients {
-        let coef = closed_form_weights(&DEPTHS, &NEIGHBORS, 2, DegeneratePolicy::Fail).unwrap();
-        let w = coef.materialize(&DEPTHS, &NEIGHBORS, 2);
+    fn chain_weights() -> Vec<f64> {
+        let (w, _) = closed_form_weights(&DEPTHS, &NEIGHBORS, 2, DegeneratePolicy::Fail).unwrap();
         assert_eq!(&w[8..], &[2.0, -1.0, 2.0, -1.0]);
-        coef
+        w
     }
 
     #[test]
     fn converges_to_the_interpolant_on_a_chain() {
-        let coef = chain_coefficients();
-        let sys = NormalEquations::new(4, &NEIGHBORS, 2, &DEPTHS, &coef, &ANCHORS);
+        let weights = chain_weights();
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
         let mut x = vec![0.0; 4];
         let report = solve(&sys, &mut x, 1e-12, 100);
         assert!(report.converged && !report.breakdown, "{report:?}");
@@ -157,8 +156,8 @@ mod tests {
 
     #[test]
     fn zero_tolerance_runs_exactly_the_cap() {
-        let coef = chain_coefficients();
-        let sys = NormalEquations::new(4, &NEIGHBORS, 2, &DEPTHS, &coef, &ANCHORS);
+        let weights = chain_weights();
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
         let mut x = vec![0.0; 4];
         let report = solve(&sys, &mut x, 0.0, 2);
         assert_eq!(report.iterations, 2);
@@ -167,8 +166,8 @@ mod tests {
 
     #[test]
     fn starts_at_the_solution_means_no_iterations() {
-        let coef = chain_coefficients();
-        let sys = NormalEquations::new(4, &NEIGHBORS, 2, &DEPTHS, &coef, &ANCHORS);
+        let weights = chain_weights();
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
         let mut x = DEPTHS[..4].to_vec();
         let report = solve(&sys, &mut x, 5e-4, 100);
         assert_eq!(report.iterations, 0);

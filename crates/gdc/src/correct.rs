@@ -4,7 +4,7 @@ use crate::cg::{self, CgReport};
 use crate::knn::{knn_graph, PixelGrid};
 use crate::masks::{compute_masks, GdcMasks};
 use crate::system::NormalEquations;
-use crate::weights::{closed_form_weights, WeightCoefficients};
+use crate::weights::closed_form_weights;
 use crate::{GdcCalib, GdcError, GdcParams};
 use fd_geom::DepthMap;
 use rayon::prelude::*;
@@ -73,11 +73,12 @@ pub struct GdcGraph {
     pub k: usize,
     /// `N × k` neighbour point indices, nearest first (empty unless there are > k points).
     pub neighbors: Vec<u32>,
+    /// `N × k` reconstruction weights in the layout of `neighbors`, each row summing to 1.
+    pub weights: Vec<f64>,
     /// Predicted depth of each point (m).
     pub depths_m: Vec<f64>,
     /// Rows given uniform weights because their neighbour depths were all equal.
     pub degenerate_rows: usize,
-    coef: Option<WeightCoefficients>,
     timings: GdcTimings,
 }
 
@@ -89,16 +90,7 @@ impl GdcGraph {
 
     /// Whether the graph exists (more than k points).
     pub fn has_edges(&self) -> bool {
-        self.coef.is_some()
-    }
-
-    /// `N × k` reconstruction weights in the layout of `neighbors`, each row summing to 1 (empty
-    /// without a graph).
-    pub fn weights(&self) -> Vec<f64> {
-        self.coef
-            .as_ref()
-            .map(|c| c.materialize(&self.depths_m, &self.neighbors, self.k))
-            .unwrap_or_default()
+        !self.neighbors.is_empty()
     }
 
     /// Σᵢ (zᵢ − Σⱼ wᵢⱼ zⱼ)² with z read from `depth_m` at the points' pixels: the quantity GDC
@@ -110,10 +102,9 @@ impl GdcGraph {
             .map(|&px| f64::from(depth_m.as_slice()[px as usize]))
             .collect();
         let k = self.k;
-        let weights = self.weights();
         self.neighbors
             .par_chunks(k)
-            .zip(weights.par_chunks(k))
+            .zip(self.weights.par_chunks(k))
             .enumerate()
             .map(|(i, (nb, w))| {
                 let recon: f64 = nb.iter().zip(w).map(|(&j, &wj)| wj * z[j as usize]).sum();
@@ -205,9 +196,9 @@ pub fn build_graph(
         n_free,
         k,
         neighbors: Vec::new(),
+        weights: Vec::new(),
         depths_m: Vec::new(),
         degenerate_rows: 0,
-        coef: None,
         timings,
     };
     let width = pred_depth_m.width();
@@ -240,9 +231,9 @@ pub fn build_graph(
 
     let t = Instant::now();
     match closed_form_weights(&graph.depths_m, &graph.neighbors, k, params.degenerate) {
-        Ok(coef) => {
-            graph.degenerate_rows = coef.degenerate_rows;
-            graph.coef = Some(coef);
+        Ok((weights, degenerate_rows)) => {
+            graph.weights = weights;
+            graph.degenerate_rows = degenerate_rows;
         }
         Err(point) => {
             let px = graph.point_pixels[point] as usize;
@@ -283,7 +274,7 @@ fn run(
 
     let mut solution = Vec::new();
     let mut report = CgReport::default();
-    if let (GdcStatus::Corrected, Some(coef)) = (status, &graph.coef) {
+    if status == GdcStatus::Corrected {
         let t = Instant::now();
         let lidar = lidar_m.as_slice();
         let anchor_depths: Vec<f64> = graph.point_pixels[n_free..]
@@ -293,9 +284,8 @@ fn run(
         let sys = NormalEquations::new(
             n_free,
             &graph.neighbors,
+            &graph.weights,
             graph.k,
-            &graph.depths_m,
-            coef,
             &anchor_depths,
         );
         timings.assemble = t.elapsed();

@@ -42,7 +42,7 @@ const MAX_ROUNDS: usize = 6;
 const HINT_MARGIN: f64 = 1.3;
 /// Slack (pixels) on projected spans for rounding in lifting and re-projection (~1e-9 px).
 const PIXEL_TOLERANCE: f64 = 1e-4;
-/// Pixels per depth-range block of a row.
+/// Pixels per bounding-box block of a row.
 const BLOCK_PX: usize = 16;
 
 /// Where the points live in the image.
@@ -121,14 +121,14 @@ impl TopK {
     }
 }
 
-/// Point positions laid out by pixel (structure of arrays), +∞ where a pixel holds no point,
-/// so window scans read contiguous memory without branching on emptiness.
+/// Point positions laid out by pixel, +∞ where a pixel holds no point, so window scans read
+/// contiguous memory without branching on emptiness.
 ///
-/// Each row is also cut into blocks of [`BLOCK_PX`] pixels with the depth range of their points:
-/// a block whose depths all differ from p's by at least the current cut-off distance is skipped
-/// without reading its points (exact, since |Δz| ≤ distance). On surfaces seen at grazing angles
-/// — the ground, most of GDC's pitch band — neighbouring rows are metres apart in depth, so
-/// this skips most of the ball's rectangle.
+/// Each row is also cut into blocks of [`BLOCK_PX`] pixels with the bounding box of their
+/// points: a block whose box is at least the current cut-off distance from p is skipped without
+/// reading its points (exact: no point is closer than its box). On surfaces seen at grazing
+/// angles — the ground, most of GDC's pitch band — neighbouring rows are far apart in depth, so
+/// this skips a good part of the ball's rectangle.
 struct PixelCloud {
     width: usize,
     /// The rows that hold points: `first_row..=last_row` (only those are stored).

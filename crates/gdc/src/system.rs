@@ -5,28 +5,27 @@
 //! (N × N_free, identity on the free rows).
 //!
 //! AᵀA·p is applied in one sweep over the rows: row i gathers its k neighbours to form
-//! tᵢ = (A·p)ᵢ and immediately scatters −wᵢⱼ·tᵢ to column j of Aᵀ·t. Weights are recomputed
-//! from the per-point coefficients (bit-identical every time), so per iteration only the u32
-//! neighbour array and two coefficients per row stream through memory. The rows are split into
-//! a fixed number of parts, each scattering into its own buffer; the buffers are then added in
-//! part order. The result is therefore independent of the number of threads.
+//! tᵢ = (A·p)ᵢ and immediately scatters −wᵢⱼ·tᵢ to column j of Aᵀ·t, so A is stored once, in
+//! the neighbour layout (u32 index and f64 weight per entry), with no transposed copy. The rows
+//! are split into a fixed number of parts, each scattering into its own buffer; the buffers are
+//! then added in part order. The result is therefore independent of the number of threads.
 //!
 //! The reference writes A = [I − W_PL,PL; W_L,PL], b = [W_PL,L·g; g − W_L,L·g]: our anchor rows
 //! are the negation of its rows, which leaves AᵀA and Aᵀb exactly unchanged.
 
 use crate::linalg::{dot_seq, CHUNK};
-use crate::weights::WeightCoefficients;
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// Row parts scattered independently (in parallel). Fixed, not the thread count, so results
 /// never depend on the machine; two keep both cores of a small machine busy, and batch runs
 /// parallelise over frames anyway.
 const SCATTER_PARTS: usize = 2;
 
-/// Σ term(i) over the indices, with four fixed-order accumulators: rows are short, and a
-/// single accumulator would make every addition wait for the previous one.
+/// Σ of the terms with four fixed-order accumulators: rows are short, and a single
+/// accumulator would make every addition wait for the previous one.
 #[inline(always)]
-fn sum_over(terms: impl ExactSizeIterator<Item = f64>) -> f64 {
+fn sum_over(terms: impl Iterator<Item = f64>) -> f64 {
     let mut acc = [0.0f64; 4];
     for (n, term) in terms.enumerate() {
         acc[n & 3] += term;
@@ -38,57 +37,50 @@ fn sum_over(terms: impl ExactSizeIterator<Item = f64>) -> f64 {
 pub(crate) struct Workspace {
     /// A·p, one entry per point.
     t: Vec<f64>,
-    /// Per part: its rows' contributions to Aᵀ·t, one entry per point.
+    /// Per part: its rows' contributions to Aᵀ·t (without the identity), one entry per point.
     scatter: Vec<Vec<f64>>,
-    /// Per part: the current row's k weights.
-    row_weights: Vec<Vec<f64>>,
 }
 
 /// The normal equations AᵀA·x = Aᵀb of one frame.
 pub(crate) struct NormalEquations<'a> {
     n_free: usize,
     k: usize,
+    /// N × k neighbour indices (point order).
     neighbors: &'a [u32],
-    depths: &'a [f64],
-    mean_slope: &'a [[f64; 2]],
-    inv_k: f64,
+    /// N × k weights in the same layout.
+    weights: &'a [f64],
     /// Aᵀb.
     pub(crate) rhs: Vec<f64>,
 }
 
 impl<'a> NormalEquations<'a> {
-    /// Builds Aᵀb from the graph (`depths`: predicted depths of all N points; `anchor_depths`:
-    /// the anchors' LiDAR depths, in point order).
+    /// Builds Aᵀb from the graph (`anchor_depths`: the anchors' LiDAR depths, in point order).
     pub(crate) fn new(
         n_free: usize,
         neighbors: &'a [u32],
+        weights: &'a [f64],
         k: usize,
-        depths: &'a [f64],
-        coef: &'a WeightCoefficients,
         anchor_depths: &[f64],
     ) -> Self {
         let n_points = n_free + anchor_depths.len();
         debug_assert_eq!(neighbors.len(), n_points * k);
-        debug_assert_eq!(depths.len(), n_points);
-        let inv_k = coef.inv_k;
-        let mean_slope = &coef.mean_slope[..];
+        debug_assert_eq!(weights.len(), n_points * k);
 
         // b = −(the constant part of M·[x; g]): anchor neighbours and the anchors' own g.
         let b: Vec<f64> = neighbors
             .par_chunks(k)
-            .zip(mean_slope.par_iter())
+            .zip(weights.par_chunks(k))
             .enumerate()
-            .map(|(i, (nb, &ms))| {
+            .map(|(i, (nb, w))| {
                 let mut constant = if i >= n_free {
                     anchor_depths[i - n_free]
                 } else {
                     0.0
                 };
-                for &j in nb {
+                for (&j, &wj) in nb.iter().zip(w) {
                     let j = j as usize;
                     if j >= n_free {
-                        let w = WeightCoefficients::weight(inv_k, ms, depths[j]);
-                        constant -= w * anchor_depths[j - n_free];
+                        constant -= wj * anchor_depths[j - n_free];
                     }
                 }
                 -constant
@@ -97,11 +89,15 @@ impl<'a> NormalEquations<'a> {
 
         // Aᵀb by one sequential scatter.
         let mut atb = b[..n_free].to_vec();
-        for (i, (nb, &ms)) in neighbors.chunks_exact(k).zip(mean_slope).enumerate() {
-            for &j in nb {
+        for (i, (nb, w)) in neighbors
+            .chunks_exact(k)
+            .zip(weights.chunks_exact(k))
+            .enumerate()
+        {
+            for (&j, &wj) in nb.iter().zip(w) {
                 let j = j as usize;
                 if j < n_free {
-                    atb[j] -= WeightCoefficients::weight(inv_k, ms, depths[j]) * b[i];
+                    atb[j] -= wj * b[i];
                 }
             }
         }
@@ -109,9 +105,7 @@ impl<'a> NormalEquations<'a> {
             n_free,
             k,
             neighbors,
-            depths,
-            mean_slope,
-            inv_k,
+            weights,
             rhs: atb,
         }
     }
@@ -123,7 +117,7 @@ impl<'a> NormalEquations<'a> {
 
     /// Number of rows of A (free points and anchors).
     pub(crate) fn n_points(&self) -> usize {
-        self.depths.len()
+        self.neighbors.len() / self.k
     }
 
     /// Stored non-zeros of M (k per point).
@@ -136,75 +130,48 @@ impl<'a> NormalEquations<'a> {
         Workspace {
             t: vec![0.0; self.n_points()],
             scatter: vec![vec![0.0; self.n_points()]; SCATTER_PARTS],
-            row_weights: vec![vec![0.0; self.k]; SCATTER_PARTS],
         }
     }
 
-    /// Rows `first..first + t.len()`: writes (A·p) into `t` and adds their Aᵀ contributions
-    /// (without the identity) into `scatter`, which it zeroes first.
-    fn rows_pass(
-        &self,
-        first: usize,
-        p: &[f64],
-        t: &mut [f64],
-        scatter: &mut [f64],
-        w: &mut [f64],
-    ) {
+    /// Rows `rows`: writes (A·p) into `t` (indexed from `rows.start`) and adds their Aᵀ
+    /// contributions (without the identity) into `scatter`, which it zeroes first.
+    fn rows_pass(&self, rows: Range<usize>, p: &[f64], t: &mut [f64], scatter: &mut [f64]) {
         scatter.fill(0.0);
         // The common k gets a fully unrolled body.
         match self.k {
-            10 => self.rows_pass_k::<10>(first, p, t, scatter),
-            _ => self.rows_pass_any(first, p, t, scatter, w),
+            10 => self.rows_pass_k::<10>(rows, p, t, scatter),
+            k => self.rows_pass_dyn(k, rows, p, t, scatter),
         }
     }
 
+    #[inline(always)]
     fn rows_pass_k<const K: usize>(
         &self,
-        first: usize,
+        rows: Range<usize>,
         p: &[f64],
         t: &mut [f64],
         scatter: &mut [f64],
     ) {
-        let (n_free, inv_k) = (self.n_free, self.inv_k);
-        let rows = first..first + t.len();
-        let neighbors = &self.neighbors[rows.start * K..rows.end * K];
-        let mean_slope = &self.mean_slope[rows];
-        for (offset, ((ti, nb), &ms)) in t
-            .iter_mut()
-            .zip(neighbors.chunks_exact(K))
-            .zip(mean_slope)
-            .enumerate()
-        {
-            let i = first + offset;
-            let mut w = [0.0f64; K];
-            for (wl, &j) in w.iter_mut().zip(nb) {
-                *wl = WeightCoefficients::weight(inv_k, ms, self.depths[j as usize]);
-            }
-            let acc = sum_over(w.iter().zip(nb).map(|(&wl, &j)| wl * p[j as usize]));
-            let value = if i < n_free { p[i] - acc } else { -acc };
-            *ti = value;
-            for (&wl, &j) in w.iter().zip(nb) {
-                scatter[j as usize] += wl * value;
-            }
-        }
+        self.rows_pass_dyn(K, rows, p, t, scatter)
     }
 
-    fn rows_pass_any(
+    #[inline(always)]
+    fn rows_pass_dyn(
         &self,
-        first: usize,
+        k: usize,
+        rows: Range<usize>,
         p: &[f64],
         t: &mut [f64],
         scatter: &mut [f64],
-        w: &mut [f64],
     ) {
-        let (k, n_free, inv_k) = (self.k, self.n_free, self.inv_k);
-        for (offset, ti) in t.iter_mut().enumerate() {
-            let i = first + offset;
-            let nb = &self.neighbors[i * k..(i + 1) * k];
-            let ms = self.mean_slope[i];
-            for (wl, &j) in w.iter_mut().zip(nb) {
-                *wl = WeightCoefficients::weight(inv_k, ms, self.depths[j as usize]);
-            }
+        let n_free = self.n_free;
+        let neighbors = &self.neighbors[rows.start * k..rows.end * k];
+        let weights = &self.weights[rows.start * k..rows.end * k];
+        for (((i, ti), nb), w) in rows
+            .zip(t.iter_mut())
+            .zip(neighbors.chunks_exact(k))
+            .zip(weights.chunks_exact(k))
+        {
             let acc = sum_over(w.iter().zip(nb).map(|(&wl, &j)| wl * p[j as usize]));
             let value = if i < n_free { p[i] - acc } else { -acc };
             *ti = value;
@@ -224,13 +191,14 @@ impl<'a> NormalEquations<'a> {
         partials: &mut [f64],
     ) -> f64 {
         debug_assert!(p[self.n_free..].iter().all(|&x| x == 0.0));
-        let part_rows = self.n_points().div_ceil(SCATTER_PARTS).max(1);
+        let n = self.n_points();
+        let part_rows = n.div_ceil(SCATTER_PARTS).max(1);
         ws.t.par_chunks_mut(part_rows)
             .zip(ws.scatter.par_iter_mut())
-            .zip(ws.row_weights.par_iter_mut())
             .enumerate()
-            .for_each(|(part, ((t, scatter), w))| {
-                self.rows_pass(part * part_rows, p, t, scatter, w);
+            .for_each(|(part, (t, scatter))| {
+                let start = part * part_rows;
+                self.rows_pass(start..start + t.len(), p, t, scatter);
             });
         let (t, scatter) = (&ws.t, &ws.scatter);
         partials

@@ -4,78 +4,53 @@
 //! neighbours' *predicted depths* z_j (a bordered (k+2)×(k+2) system whose ridge term cancels).
 //! The solution is w_j = 1/k + (z_i − z̄)(z_j − z̄) / Σ_l (z_l − z̄)².
 //!
-//! We keep two numbers per point, the neighbour mean z̄ and the slope s = (z_i − z̄)/Σ(z_l − z̄)²,
-//! so w_j = 1/k + s·(z_j − z̄). CG recomputes weights from them on the fly: that moves 4 bytes per
-//! non-zero through memory instead of 12, and gives bit-identical weights every time.
+//! Computed as w_j = 1/k + s·(z_j − z̄) with s = (z_i − z̄)/Σ(z_l − z̄)²: O(k) per point.
 
 use crate::DegeneratePolicy;
 use rayon::prelude::*;
 
 const WEIGHT_CHUNK: usize = 2048;
 
-/// Per-point weight coefficients: w_ij = 1/k + slope_i·(z_j − mean_i).
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct WeightCoefficients {
-    /// 1/k.
-    pub(crate) inv_k: f64,
-    /// (mean_i, slope_i) per point; degenerate rows have slope 0 (uniform weights).
-    pub(crate) mean_slope: Vec<[f64; 2]>,
-    /// Rows whose neighbour depths were all equal.
-    pub(crate) degenerate_rows: usize,
-}
-
-impl WeightCoefficients {
-    /// The weight of neighbour depth `z_j` in a row with coefficients `ms`.
-    #[inline(always)]
-    pub(crate) fn weight(inv_k: f64, ms: [f64; 2], z_j: f64) -> f64 {
-        inv_k + ms[1] * (z_j - ms[0])
-    }
-
-    /// All weights, `N × k` in the layout of `neighbors`.
-    pub(crate) fn materialize(&self, depths: &[f64], neighbors: &[u32], k: usize) -> Vec<f64> {
-        let inv_k = self.inv_k;
-        neighbors
-            .par_chunks(k)
-            .zip(self.mean_slope.par_iter())
-            .flat_map_iter(|(nb, &ms)| {
-                nb.iter()
-                    .map(move |&j| Self::weight(inv_k, ms, depths[j as usize]))
-            })
-            .collect()
-    }
-}
-
-/// The coefficients of every point, or the index of the first degenerate point under
+/// Weights `N × k` in the layout of `neighbors` and the number of degenerate rows (given
+/// uniform weights), or the index of the first degenerate point under
 /// [`DegeneratePolicy::Fail`].
 pub(crate) fn closed_form_weights(
     depths: &[f64],
     neighbors: &[u32],
     k: usize,
     policy: DegeneratePolicy,
-) -> Result<WeightCoefficients, usize> {
-    let n = depths.len();
+) -> Result<(Vec<f64>, usize), usize> {
     let inv_k = 1.0 / k as f64;
-    let mut mean_slope = vec![[0.0f64; 2]; n];
-    let per_chunk: Vec<(usize, Option<usize>)> = mean_slope
-        .par_chunks_mut(WEIGHT_CHUNK)
+    let mut weights = vec![0.0f64; neighbors.len()];
+    let per_chunk: Vec<(usize, Option<usize>)> = weights
+        .par_chunks_mut(WEIGHT_CHUNK * k)
         .zip(neighbors.par_chunks(WEIGHT_CHUNK * k))
         .enumerate()
-        .map(|(chunk, (ms_out, nb))| {
+        .map(|(chunk, (w_out, nb))| {
             let mut count = 0usize;
             let mut first = None;
-            for (offset, (ms, nb_row)) in ms_out.iter_mut().zip(nb.chunks_exact(k)).enumerate() {
+            for (offset, (w_row, nb_row)) in w_out
+                .chunks_exact_mut(k)
+                .zip(nb.chunks_exact(k))
+                .enumerate()
+            {
                 let i = chunk * WEIGHT_CHUNK + offset;
                 let mean = nb_row.iter().map(|&j| depths[j as usize]).sum::<f64>() * inv_k;
                 let spread: f64 = nb_row
                     .iter()
                     .map(|&j| (depths[j as usize] - mean).powi(2))
                     .sum();
-                if spread == 0.0 {
+                // All neighbour depths equal: the constraints are inconsistent (or redundant);
+                // uniform weights are the minimum-norm least-squares choice.
+                let slope = if spread == 0.0 {
                     count += 1;
                     first.get_or_insert(i);
-                    *ms = [mean, 0.0];
+                    0.0
                 } else {
-                    *ms = [mean, (depths[i] - mean) / spread];
+                    (depths[i] - mean) / spread
+                };
+                for (w, &j) in w_row.iter_mut().zip(nb_row) {
+                    *w = inv_k + slope * (depths[j as usize] - mean);
                 }
             }
             (count, first)
@@ -86,11 +61,7 @@ pub(crate) fn closed_form_weights(
             return Err(first);
         }
     }
-    Ok(WeightCoefficients {
-        inv_k,
-        mean_slope,
-        degenerate_rows: per_chunk.iter().map(|c| c.0).sum(),
-    })
+    Ok((weights, per_chunk.iter().map(|c| c.0).sum()))
 }
 
 #[cfg(test)]
@@ -108,9 +79,8 @@ mod tests {
     fn weights_reproduce_the_depth_with_minimum_norm() {
         let depths = [10.3, 9.0, 10.0, 11.5, 12.0];
         let nb = all_others(5);
-        let coef = closed_form_weights(&depths, &nb, 4, DegeneratePolicy::Fail).unwrap();
-        assert_eq!(coef.degenerate_rows, 0);
-        let w = coef.materialize(&depths, &nb, 4);
+        let (w, degenerate) = closed_form_weights(&depths, &nb, 4, DegeneratePolicy::Fail).unwrap();
+        assert_eq!(degenerate, 0);
         for (i, (row, nb_row)) in w.chunks_exact(4).zip(nb.chunks_exact(4)).enumerate() {
             let z: Vec<f64> = nb_row.iter().map(|&j| depths[j as usize]).collect();
             assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-14);
@@ -142,9 +112,9 @@ mod tests {
     fn equal_depths_follow_the_policy() {
         let depths = [5.0, 7.0, 7.0, 7.0];
         let nb = all_others(4);
-        let coef = closed_form_weights(&depths, &nb, 3, DegeneratePolicy::UniformWeights).unwrap();
-        assert_eq!(coef.degenerate_rows, 1);
-        let w = coef.materialize(&depths, &nb, 3);
+        let (w, degenerate) =
+            closed_form_weights(&depths, &nb, 3, DegeneratePolicy::UniformWeights).unwrap();
+        assert_eq!(degenerate, 1);
         assert!(w[..3].iter().all(|&x| (x - 1.0 / 3.0).abs() < 1e-15));
         assert_eq!(
             closed_form_weights(&depths, &nb, 3, DegeneratePolicy::Fail).unwrap_err(),

@@ -168,7 +168,7 @@ fn neighbour_sets_and_weights_match() {
     let k = g.k;
     assert_eq!(knn.len(), g.n_points() * k);
     assert_eq!(g.degenerate_rows, 0);
-    let weights = g.weights();
+    let weights = &g.weights;
     let mut worst_w = 0.0f64;
     for i in 0..g.n_points() {
         let ours = &g.neighbors[i * k..(i + 1) * k];
