@@ -69,10 +69,17 @@ impl Adam {
                 else {
                     continue;
                 };
-                let _ = m.g_mul_scalar_(b1).g_add_(&(&g * (1.0 - b1)));
-                let _ = v.g_mul_scalar_(b2).g_add_(&(&g * &g * (1.0 - b2)));
-                let denom = v.sqrt() / bc2.sqrt() + self.eps;
-                let _ = p.g_sub_(&(&*m / denom * (self.lr / bc1)));
+                // In-place and fused ops: two parameter-sized temporaries instead of about
+                // eight (each is a fresh allocation and a memory pass over 49M floats).
+                let _ = m.lerp_(&g, 1.0 - b1);
+                let _ = v.g_mul_scalar_(b2).addcmul_(&(&g * (1.0 - b2)), &g);
+                // p −= lr/bc1 · m / (√v/√bc2 + ε), written as p += m / (denom · −bc1/lr).
+                let mut denom = v.sqrt();
+                let _ = denom
+                    .g_div_scalar_(bc2.sqrt())
+                    .g_add_scalar_(self.eps)
+                    .g_mul_scalar_(-bc1 / self.lr);
+                let _ = p.addcdiv_(m, &denom);
             }
         });
     }
@@ -144,5 +151,43 @@ mod tests {
             (v[0] - 0.9).abs() < 1e-5 && (v[1] + 1.9).abs() < 1e-5 && v[2] == 3.0,
             "{v:?}"
         );
+    }
+
+    #[test]
+    fn three_steps_match_the_adam_recurrence_in_f64() {
+        let init = [0.5f64, -1.5, 2.0, 0.0];
+        let p = Tensor::from_slice(&init.map(|x| x as f32)).set_requires_grad(true);
+        let lr = 0.01;
+        let mut opt = Adam::new(BTreeMap::from([("w".to_owned(), p.shallow_clone())]), lr);
+        let coef = [
+            [1.0f64, -2.0, 0.5, 3.0],
+            [0.2, 1.0, -4.0, 0.0],
+            [-1.0, 0.3, 2.0, 1e-3],
+        ];
+        let (mut w, mut m, mut v) = (init, [0.0f64; 4], [0.0f64; 4]);
+        for (t, c) in coef.iter().enumerate() {
+            // loss = Σ c·w², so g = 2·c·w.
+            let ct = Tensor::from_slice(&c.map(|x| x as f32));
+            let loss = (&p * &p * ct).sum(Kind::Float);
+            opt.zero_grad();
+            loss.backward();
+            opt.step();
+            let step = (t + 1) as i32;
+            for i in 0..4 {
+                let g = 2.0 * c[i] * w[i];
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let denom = (v[i] / (1.0 - 0.999f64.powi(step))).sqrt() + 1e-8;
+                w[i] -= lr / (1.0 - 0.9f64.powi(step)) * m[i] / denom;
+            }
+        }
+        let got: Vec<f32> = Vec::try_from(p.detach()).unwrap();
+        for (g, e) in got.iter().zip(w) {
+            assert!((f64::from(*g) - e).abs() < 1e-5, "{got:?} vs {w:?}");
+        }
+        assert!(got
+            .iter()
+            .zip(init)
+            .any(|(g, i)| (f64::from(*g) - i).abs() > 1e-3));
     }
 }
