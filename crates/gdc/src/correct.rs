@@ -15,11 +15,11 @@ use std::time::{Duration, Instant};
 pub struct GdcTimings {
     /// Input validation, lifting and masks.
     pub masks: Duration,
-    /// k-d tree build and k-nearest-neighbour queries.
+    /// Lifting the points and their k nearest neighbours.
     pub knn: Duration,
     /// Closed-form reconstruction weights.
     pub weights: Duration,
-    /// Building A, Aᵀ (CSR) and Aᵀb.
+    /// The right-hand side Aᵀb.
     pub assemble: Duration,
     /// The CG solve.
     pub cg: Duration,
@@ -179,6 +179,19 @@ pub fn build_graph(
     params: &GdcParams,
     subsample_mask: Option<&[bool]>,
 ) -> Result<GdcGraph, GdcError> {
+    graph_stages(pred_depth_m, lidar_m, calib, params, subsample_mask, true)
+}
+
+/// Stages 1–3; without `always_link`, the neighbours and weights are skipped when there is
+/// nothing to solve (no anchor or no free point).
+fn graph_stages(
+    pred_depth_m: &DepthMap,
+    lidar_m: &DepthMap,
+    calib: &GdcCalib,
+    params: &GdcParams,
+    subsample_mask: Option<&[bool]>,
+    always_link: bool,
+) -> Result<GdcGraph, GdcError> {
     let start = Instant::now();
     validate(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
     let masks = compute_masks(pred_depth_m, lidar_m, calib, params, subsample_mask);
@@ -208,7 +221,8 @@ pub fn build_graph(
         .iter()
         .map(|&px| f64::from(pred[px as usize]))
         .collect();
-    if graph.n_points() <= k {
+    let nothing_to_solve = n_free == 0 || n_free == graph.n_points();
+    if graph.n_points() <= k || (nothing_to_solve && !always_link) {
         graph.timings = timings;
         return Ok(graph);
     }
@@ -257,7 +271,7 @@ fn run(
     subsample_mask: Option<&[bool]>,
 ) -> Result<GdcOutput, GdcError> {
     let start = Instant::now();
-    let graph = build_graph(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
+    let graph = graph_stages(pred_depth_m, lidar_m, calib, params, subsample_mask, false)?;
     let mut timings = graph.timings;
     let n_free = graph.n_free;
     let n_anchor = graph.n_points() - n_free;

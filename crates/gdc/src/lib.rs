@@ -8,15 +8,18 @@
 //!    pixels inside the box whose pseudo-LiDAR point is considered and agrees within 2 m become
 //!    *anchors*; the other considered pixels are *free*.
 //! 2. k = 10 nearest neighbours (self excluded) of every free/anchor point, in 3-D, at the
-//!    *predicted* positions ([`kiddo`] k-d tree, exact).
+//!    *predicted* positions: exact, by pixel-window search with a projected-ball bound (points
+//!    are lifted pixels), with a [`kiddo`] k-d tree for the rare isolated point.
 //! 3. Reconstruction weights from the predicted depths only, in closed form (O(k) per point).
 //! 4. Minimise ‖(I − W)·[x; g]‖² over the free depths x with the anchors clamped to the LiDAR g,
 //!    by CG on the normal equations from x = prediction with SciPy's legacy stopping rule
-//!    (early stopping is part of the method: solving to convergence is worse).
+//!    (early stopping is part of the method: solving to convergence is worse). AᵀA is applied
+//!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations.
 //! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
 //!
 //! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`], and
-//! [`build_graph`] for stage-by-stage parity checks.
+//! [`build_graph`] for stage-by-stage parity checks. There is no global state; every
+//! reduction runs in fixed chunks, so results are bit-identical for any number of threads.
 #![warn(missing_docs)]
 
 mod calib;
