@@ -17,7 +17,8 @@ use crate::linalg::{dot_seq, CHUNK};
 use rayon::prelude::*;
 use std::ops::Range;
 
-/// Row parts scattered independently (in parallel). Fixed, not the thread count, so results
+/// Row parts scattered independently (in parallel; the combining pass is written for two).
+/// Fixed, not the thread count, so results
 /// never depend on the machine; two keep both cores of a small machine busy, and batch runs
 /// parallelise over frames anyway.
 const SCATTER_PARTS: usize = 2;
@@ -38,7 +39,9 @@ pub(crate) struct Workspace {
     /// A·p, one entry per point.
     t: Vec<f64>,
     /// Per part: its rows' contributions to Aᵀ·t (without the identity), one entry per point.
-    scatter: Vec<Vec<f64>>,
+    /// Zero at the free points between applications (the combining pass clears what it
+    /// reads); entries at anchors are never read and never cleared.
+    scatter: [Vec<f64>; SCATTER_PARTS],
 }
 
 /// The normal equations AᵀA·x = Aᵀb of one frame.
@@ -129,14 +132,13 @@ impl<'a> NormalEquations<'a> {
     pub(crate) fn workspace(&self) -> Workspace {
         Workspace {
             t: vec![0.0; self.n_points()],
-            scatter: vec![vec![0.0; self.n_points()]; SCATTER_PARTS],
+            scatter: std::array::from_fn(|_| vec![0.0; self.n_points()]),
         }
     }
 
     /// Rows `rows`: writes (A·p) into `t` (indexed from `rows.start`) and adds their Aᵀ
-    /// contributions (without the identity) into `scatter`, which it zeroes first.
+    /// contributions (without the identity) into `scatter`.
     fn rows_pass(&self, rows: Range<usize>, p: &[f64], t: &mut [f64], scatter: &mut [f64]) {
-        scatter.fill(0.0);
         // The common k gets a fully unrolled body.
         match self.k {
             10 => self.rows_pass_k::<10>(rows, p, t, scatter),
@@ -200,23 +202,26 @@ impl<'a> NormalEquations<'a> {
                 let start = part * part_rows;
                 self.rows_pass(start..start + t.len(), p, t, scatter);
             });
-        let (t, scatter) = (&ws.t, &ws.scatter);
+        // q = t − Σ_parts scatter, clearing the scatter buffers for the next application while
+        // their lines are in cache.
+        let t = &ws.t;
+        let [s0, s1] = &mut ws.scatter;
         partials
             .par_iter_mut()
             .zip(
                 q.par_chunks_mut(CHUNK)
                     .zip(p[..self.n_free].par_chunks(CHUNK)),
             )
+            .zip(s0.par_chunks_mut(CHUNK).zip(s1.par_chunks_mut(CHUNK)))
             .enumerate()
-            .for_each(|(chunk, (part, (qc, pc)))| {
-                let first = chunk * CHUNK;
-                for (offset, qj) in qc.iter_mut().enumerate() {
-                    let j = first + offset;
-                    let mut contributions = 0.0;
-                    for s in scatter {
-                        contributions += s[j];
-                    }
-                    *qj = t[j] - contributions;
+            .for_each(|(chunk, ((part, (qc, pc)), (c0, c1)))| {
+                let tc = &t[chunk * CHUNK..chunk * CHUNK + qc.len()];
+                for (((qj, &tj), a), b) in
+                    qc.iter_mut().zip(tc).zip(c0.iter_mut()).zip(c1.iter_mut())
+                {
+                    *qj = tj - (*a + *b);
+                    *a = 0.0;
+                    *b = 0.0;
                 }
                 *part = dot_seq(pc, qc);
             });
