@@ -18,9 +18,8 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 /// Row parts scattered independently (in parallel; the combining pass is written for two).
-/// Fixed, not the thread count, so results
-/// never depend on the machine; two keep both cores of a small machine busy, and batch runs
-/// parallelise over frames anyway.
+/// Fixed, not the thread count, so results never depend on the machine; two keep both cores
+/// of a small machine busy, and batch runs parallelise over frames anyway.
 const SCATTER_PARTS: usize = 2;
 
 /// Σ of the terms with four fixed-order accumulators: rows are short, and a single
