@@ -274,7 +274,7 @@ fn tight_tolerance_192x640() {
 }
 
 #[test]
-#[ignore = "28 000 CG iterations at 352x1216: several seconds even in release; run with --ignored"]
+#[ignore = "28 000 CG iterations at 352x1216: ~30 s in release, minutes in debug; run with --ignored"]
 fn tight_tolerance_352x1216() {
     tight(1);
 }
