@@ -103,61 +103,35 @@ fn pipeline_on_a_synthetic_drive() {
 
     // GT evaluated against itself is perfect; a prediction at half the depth has AbsRel 0.5
     // and is perfect again with median scaling.
-    let report = tmp.path().join("eval.json");
-    let table = ok(&[
-        "eval",
-        "--gt",
-        s(&gt),
-        "--pred",
-        s(&gt),
-        "--scaling",
-        "none",
-        "--json",
-        s(&report),
-    ]);
-    assert!(table.contains("abs_rel"), "{table}");
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
-    let abs_rel = json["summary"]["mean"]["abs_rel"].as_f64().unwrap();
-    assert!(abs_rel.abs() < 1e-6, "self-evaluation abs_rel {abs_rel}");
-    let far = tmp.path().join("far.json");
-    ok(&[
-        "eval",
-        "--gt",
-        s(&gt),
-        "--pred",
-        s(&gt),
-        "--pred-scale",
-        "0.5",
-        "--scaling",
-        "none",
-        "--json",
-        s(&far),
-    ]);
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&far).unwrap()).unwrap();
-    let abs_rel = json["summary"]["mean"]["abs_rel"].as_f64().unwrap();
+    let abs_rel = |extra: &[&str]| -> f64 {
+        let report = tmp.path().join("eval.json");
+        let mut args = vec![
+            "eval",
+            "--gt",
+            s(&gt),
+            "--pred",
+            s(&gt),
+            "--json",
+            s(&report),
+        ];
+        args.extend_from_slice(extra);
+        let table = ok(&args);
+        assert!(table.contains("abs_rel"), "{table}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+        json["summary"]["mean"]["abs_rel"].as_f64().unwrap()
+    };
+    let own = abs_rel(&["--scaling", "none"]);
+    assert!(own.abs() < 1e-6, "self-evaluation abs_rel {own}");
+    let half = abs_rel(&["--pred-scale", "0.5", "--scaling", "none"]);
     assert!(
-        (abs_rel - 0.5).abs() < 1e-4,
-        "half-depth prediction abs_rel {abs_rel}"
+        (half - 0.5).abs() < 1e-4,
+        "half-depth prediction abs_rel {half}"
     );
-    ok(&[
-        "eval",
-        "--gt",
-        s(&gt),
-        "--pred",
-        s(&gt),
-        "--pred-scale",
-        "0.5",
-        "--json",
-        s(&far),
-    ]);
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&far).unwrap()).unwrap();
-    let abs_rel = json["summary"]["mean"]["abs_rel"].as_f64().unwrap();
+    let scaled = abs_rel(&["--pred-scale", "0.5"]);
     assert!(
-        abs_rel < 1e-3,
-        "median-scaled half-depth prediction abs_rel {abs_rel}"
+        scaled < 1e-3,
+        "median-scaled half-depth prediction abs_rel {scaled}"
     );
 }
 
