@@ -587,7 +587,7 @@ pub enum Stage {
 
 /// Preprocessing settings the network was trained with; `infer` must reproduce them. The types
 /// are fd-geom's, so the metadata names exactly what the preprocessing code runs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Preprocessing {
     /// PDR neighbourhood (official: the 9-pixel stencil).
@@ -598,6 +598,30 @@ pub struct Preprocessing {
     pub beams: BeamSelection,
     /// LiDAR-to-image placement (official: pad then max-pool, not aligned with the RGB).
     pub lidar_alignment: LidarAlignment,
+    /// Metres per network depth unit: 26 after the official scale-invariant LiDAR term (whose
+    /// ×26 makes the network predict depth/26), 1 after the metric variant. Older files lack the
+    /// key and were all trained with the official term.
+    #[serde(default = "official_metres_per_unit")]
+    pub metres_per_unit: f64,
+}
+
+/// The official LiDAR term's scale (reference §7.4).
+pub const OFFICIAL_METRES_PER_UNIT: f64 = 26.0;
+
+fn official_metres_per_unit() -> f64 {
+    OFFICIAL_METRES_PER_UNIT
+}
+
+impl Default for Preprocessing {
+    fn default() -> Self {
+        Self {
+            pdr_mode: PdrMode::default(),
+            pdr_window: PdrWindow::default(),
+            beams: BeamSelection::default(),
+            lidar_alignment: LidarAlignment::default(),
+            metres_per_unit: OFFICIAL_METRES_PER_UNIT,
+        }
+    }
 }
 
 /// Where a checkpoint's weights came from.

@@ -301,6 +301,7 @@ fn save_checkpoint(
     meta.preprocessing.pdr_mode = state.config.data.pdr_mode;
     meta.preprocessing.beams = state.config.data.beams.clone();
     meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
+    meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
     if let Some(w) = state.config.data.pdr_window {
         meta.preprocessing.pdr_window = w;
     }
