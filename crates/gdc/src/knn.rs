@@ -303,9 +303,43 @@ fn window_search(
             return false;
         }
         top.reset(r * r);
-        // Own row first: its points usually tighten the cut-off the most.
-        for v in centre_out(row, r0, r1) {
-            cloud.scan_row(&p, v, c0, c1, px, top);
+        // Own row first: its points usually tighten the cut-off the most. Then the rows
+        // alternately above and below. Once k candidates are held, the ball of the current
+        // k-th distance bounds the rows and columns still worth scanning (exact: every point
+        // of a pixel row or column outside its span is at least that far).
+        let (mut lo, mut hi, mut cl, mut ch) = (r0, r1, c0, c1);
+        let mut tightened_at = f64::INFINITY;
+        let (mut above, mut below) = (row, row);
+        let mut v = row;
+        loop {
+            cloud.scan_row(&p, v, cl, ch, px, top);
+            if top.is_full() && top.threshold() < tightened_at {
+                tightened_at = top.threshold();
+                let rt = tightened_at.sqrt() * (1.0 + 1e-9);
+                if let Some((a, b)) =
+                    tangent_span(p[1] - k.b_y, p[2], rt, k.f_v, k.c_v).and_then(|s| clip_span(s, h))
+                {
+                    (lo, hi) = (lo.max(a), hi.min(b));
+                }
+                if let Some((a, b)) =
+                    tangent_span(p[0] - k.b_x, p[2], rt, k.f_u, k.c_u).and_then(|s| clip_span(s, w))
+                {
+                    (cl, ch) = (cl.max(a), ch.min(b));
+                }
+            }
+            let up = above.checked_sub(1).filter(|&u| u >= lo);
+            let down = Some(below + 1).filter(|&d| d <= hi);
+            v = match (up, down) {
+                (Some(u), Some(d)) if row - u <= d - row => u,
+                (_, Some(d)) => d,
+                (Some(u), None) => u,
+                (None, None) => break,
+            };
+            if v < row {
+                above = v;
+            } else {
+                below = v;
+            }
         }
         if top.is_full() {
             // Every point within r was scanned, and k of them were found. An isolated point's

@@ -67,6 +67,11 @@ impl<'a> NormalEquations<'a> {
         let n_points = n_free + anchor_depths.len();
         debug_assert_eq!(neighbors.len(), n_points * k);
         debug_assert_eq!(weights.len(), n_points * k);
+        // The operator's inner loop relies on this to index without bounds checks.
+        assert!(
+            neighbors.iter().all(|&j| (j as usize) < n_points),
+            "neighbour index out of range"
+        );
 
         // b = −(the constant part of M·[x; g]): anchor neighbours and the anchors' own g.
         let b: Vec<f64> = neighbors
@@ -153,7 +158,30 @@ impl<'a> NormalEquations<'a> {
         t: &mut [f64],
         scatter: &mut [f64],
     ) {
-        self.rows_pass_dyn(K, rows, p, t, scatter)
+        let n_free = self.n_free;
+        let n_points = self.n_points();
+        assert!(p.len() >= n_points && scatter.len() >= n_points);
+        let neighbors = &self.neighbors[rows.start * K..rows.end * K];
+        let weights = &self.weights[rows.start * K..rows.end * K];
+        for (((i, ti), nb), w) in rows
+            .zip(t.iter_mut())
+            .zip(neighbors.chunks_exact(K))
+            .zip(weights.chunks_exact(K))
+        {
+            // SAFETY: `new` checked that every neighbour index is below n_points, and p and
+            // scatter hold n_points entries (asserted above).
+            let acc = sum_over(
+                w.iter()
+                    .zip(nb)
+                    .map(|(&wl, &j)| wl * unsafe { *p.get_unchecked(j as usize) }),
+            );
+            let value = if i < n_free { p[i] - acc } else { -acc };
+            *ti = value;
+            for (&wl, &j) in w.iter().zip(nb) {
+                // SAFETY: as above.
+                unsafe { *scatter.get_unchecked_mut(j as usize) += wl * value };
+            }
+        }
     }
 
     #[inline(always)]
