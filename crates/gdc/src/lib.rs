@@ -17,11 +17,14 @@
 //!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations.
 //! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
 //!
-//! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`], and
-//! [`build_graph`] for stage-by-stage parity checks. There is no global state; every
-//! reduction runs in fixed chunks, so results are bit-identical for any number of threads.
+//! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`]
+//! (frames in memory), [`correct_stream`] (a data set: frames loaded on demand, a few in
+//! flight, per-frame errors and progress), and [`build_graph`] for stage-by-stage parity
+//! checks. There is no global state; every reduction runs in fixed chunks, so results are
+//! bit-identical for any number of threads.
 #![warn(missing_docs)]
 
+mod batch;
 mod calib;
 mod cg;
 mod correct;
@@ -33,6 +36,9 @@ mod params;
 mod system;
 mod weights;
 
+pub use batch::{
+    correct_stream, BatchFrameError, BatchOptions, BatchProgress, BatchSummary, GdcInput,
+};
 pub use calib::GdcCalib;
 pub use cg::CgReport;
 pub use correct::{

@@ -1,10 +1,11 @@
 //! Behaviour on small synthetic frames: edge cases, errors, determinism. No fixtures needed.
 
 use fd_gdc::{
-    build_graph, correct, correct_batch, correct_subsampled, DegeneratePolicy, GdcCalib, GdcError,
-    GdcFrame, GdcParams, GdcStatus,
+    build_graph, correct, correct_batch, correct_stream, correct_subsampled, BatchFrameError,
+    BatchOptions, DegeneratePolicy, GdcCalib, GdcError, GdcFrame, GdcInput, GdcParams, GdcStatus,
 };
 use fd_geom::{DepthMap, ImageSize};
+use std::ops::ControlFlow;
 
 const W: usize = 160;
 const H: usize = 60;
@@ -258,4 +259,98 @@ fn gdc_lowers_its_own_objective() {
     );
     // CG on the normal equations lowers ‖A·x − b‖ monotonically from its start.
     assert!(after < before, "objective {before} -> {after}");
+}
+
+/// Frames for the streaming tests: index 1 fails to load, index 3 has a mismatched LiDAR map
+/// (a GDC error), index 4 panics in the loader; the others are the test frame.
+fn stream_input(index: usize) -> Result<GdcInput, String> {
+    let (pred, lidar) = frame();
+    match index {
+        1 => Err(format!("frame {index}: no such file")),
+        3 => Ok(GdcInput {
+            lidar_m: DepthMap::zeros(ImageSize::new(W, H - 1)),
+            pred_depth_m: pred,
+            calib: calib(),
+            subsample_mask: None,
+        }),
+        4 => panic!("loader bug"),
+        _ => Ok(GdcInput {
+            pred_depth_m: pred,
+            lidar_m: lidar,
+            calib: calib(),
+            subsample_mask: None,
+        }),
+    }
+}
+
+#[test]
+fn stream_reports_every_frame_and_failures_do_not_stop_it() {
+    let (pred, lidar) = frame();
+    let expected = correct(&pred, &lidar, &calib(), &params()).unwrap();
+    // The caller outside any pool, then inside a one-thread pool (it must help, not deadlock).
+    for pool_threads in [None, Some(1)] {
+        for frames_in_flight in [0, 1, 3] {
+            let n = 7;
+            let mut seen = vec![false; n];
+            let mut last_done = 0;
+            let mut run = || {
+                correct_stream(
+                    n,
+                    &params(),
+                    &BatchOptions { frames_in_flight },
+                    stream_input,
+                    |progress, result| {
+                        assert!(!seen[progress.index], "frame {} twice", progress.index);
+                        seen[progress.index] = true;
+                        assert_eq!(progress.done, last_done + 1);
+                        last_done = progress.done;
+                        assert_eq!(progress.total, n);
+                        match (progress.index, result) {
+                            (1, Err(BatchFrameError::Load(e))) => assert!(e.contains("frame 1")),
+                            (3, Err(BatchFrameError::Gdc(GdcError::SizeMismatch { .. }))) => {}
+                            (4, Err(BatchFrameError::Panicked(m))) => assert_eq!(m, "loader bug"),
+                            (i, Ok(out)) if ![1, 3, 4].contains(&i) => {
+                                assert_eq!(out.depth_m, expected.depth_m);
+                                assert_eq!(out.cg.iterations, expected.cg.iterations);
+                            }
+                            (i, r) => panic!("frame {i}: unexpected {:?}", r.map(|o| o.status)),
+                        }
+                        ControlFlow::Continue(())
+                    },
+                )
+            };
+            let summary = match pool_threads {
+                None => run(),
+                Some(t) => rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build()
+                    .unwrap()
+                    .install(run),
+            };
+            assert!(seen.iter().all(|&s| s), "{seen:?}");
+            assert_eq!((summary.total, summary.done, summary.failed), (n, n, 3));
+            assert!(!summary.stopped);
+        }
+    }
+}
+
+#[test]
+fn stream_stops_when_asked() {
+    let mut calls = 0;
+    let summary = correct_stream(
+        50,
+        &params(),
+        &BatchOptions {
+            frames_in_flight: 2,
+        },
+        |_| stream_input(0),
+        |_, result| {
+            calls += 1;
+            assert!(result.is_ok());
+            ControlFlow::Break(())
+        },
+    );
+    assert_eq!(calls, 1);
+    assert!(summary.stopped);
+    assert_eq!((summary.done, summary.failed, summary.total), (1, 0, 50));
 }
