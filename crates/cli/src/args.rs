@@ -33,6 +33,10 @@ pub enum Command {
     Eval(EvalArgs),
     /// Time the LiDAR pre-processing (sparsify + project + PDR) per frame.
     Bench(BenchArgs),
+    /// Train stage 1 (DepthNet + PoseNet, self-supervised with sparse LiDAR) on a KITTI split.
+    Train(TrainArgs),
+    /// Correct a split's depth predictions with its sparse LiDAR by GDC (resumable, parallel).
+    Gdc(GdcArgs),
     /// Run the whole pipeline on a built-in synthetic drive and write images and metrics.
     Demo(DemoArgs),
 }
@@ -287,15 +291,38 @@ pub enum PredKind {
     Disparity,
 }
 
-/// `eval` arguments.
+/// `eval` arguments: either prediction files against GT files (`--pred`, `--gt`), or a trained
+/// model over a split (`--model`, `--data`, `--split`).
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// Folder of GT maps (`<index:06>.png` or `.npy`, from `export-gt`).
-    #[arg(long)]
-    pub gt: PathBuf,
+    #[arg(long, requires = "pred", conflicts_with = "model")]
+    pub gt: Option<PathBuf>,
     /// Folder of predictions with the same names (`.png` KITTI depth or `.npy`).
+    #[arg(long, requires = "gt")]
+    pub pred: Option<PathBuf>,
+    /// A checkpoint folder (ours, or an official `.pth` folder) to evaluate over `--split`.
+    #[arg(long, requires_all = ["data", "split"])]
+    pub model: Option<PathBuf>,
+    /// KITTI raw root (with `--model`).
     #[arg(long)]
-    pub pred: PathBuf,
+    pub data: Option<PathBuf>,
+    /// Split file (with `--model`); the test split, e.g. `splits/eigen/test_files.txt`.
+    #[arg(long)]
+    pub split: Option<PathBuf>,
+    /// GT of the model evaluation: the projected 64-beam velodyne (official) or the dense depth of
+    /// a synthetic drive.
+    #[arg(long, value_enum, default_value_t = GtSourceArg::Velodyne)]
+    pub gt_source: GtSourceArg,
+    /// `cpu`, `cuda` or `cuda:N` (with `--model`).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch threads (0 = libtorch's default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Also evaluate the model's depth after GDC with the frame's sparse LiDAR (with `--model`).
+    #[arg(long, requires = "model")]
+    pub gdc: bool,
     /// What the predictions hold.
     #[arg(long, value_enum, default_value_t = PredKind::Depth)]
     pub pred_kind: PredKind,
@@ -325,6 +352,173 @@ pub struct EvalArgs {
     pub num_images: usize,
 }
 
+/// Ground truth for a model evaluation.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum GtSourceArg {
+    /// The full velodyne scan projected into the image (velodyne x, devkit pixels): official.
+    Velodyne,
+    /// The dense camera-z GT of a drive made by `fusiondepth synth` (`<drive>/gt/depth_02`).
+    Synth,
+}
+
+/// Where the LiDAR enters the depth network.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum FusionArg {
+    /// FusionDepth: separate PDR encoder, features summed at every level (default).
+    Feature,
+    /// Monocular baseline: the image only.
+    ImageOnly,
+    /// RGB + sparse depth as a 4-channel input.
+    InputSparse,
+    /// RGB + PDR as a 5-channel input.
+    InputPdr,
+    /// PDR concatenated before the last disparity head.
+    Output,
+}
+
+/// The LiDAR loss term.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum LidarLossArg {
+    /// The official scale-invariant term with its ×26 (network depth × 26 = metres).
+    Official,
+    /// The same term without the ×26: the network predicts metres.
+    Metric,
+    /// No LiDAR term (pure self-supervision; scale from GT or LiDAR at evaluation).
+    Off,
+}
+
+/// `train` arguments. A config file (`--config run.toml` or `.json`, the fields of fd-train's
+/// `RunConfig`) sets everything; the flags override it.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Run configuration, TOML or JSON (by extension). Unknown keys are errors.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// KITTI raw root.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Training split file.
+    #[arg(long)]
+    pub split: Option<PathBuf>,
+    /// Held-out validation split (never the test split).
+    #[arg(long)]
+    pub val_split: Option<PathBuf>,
+    /// Output folder: checkpoints/, train_log.csv, val_log.jsonl, loss_curve.png.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Network input `WxH` (multiples of 32; official 640x192).
+    #[arg(long)]
+    pub size: Option<String>,
+    /// Samples per step (the schedule follows it: epochs 136//bs, lr 1e-4·bs/8).
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override the number of epochs.
+    #[arg(long)]
+    pub epochs: Option<u64>,
+    /// Override the initial learning rate.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Stop after this many optimiser steps in total.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Fusion mode.
+    #[arg(long, value_enum)]
+    pub fusion: Option<FusionArg>,
+    /// LiDAR loss.
+    #[arg(long, value_enum)]
+    pub lidar_loss: Option<LidarLossArg>,
+    /// Named beam set simulated from the 64-beam scans.
+    #[arg(long, value_enum, conflicts_with_all = ["rows", "random"])]
+    pub beams: Option<BeamPreset>,
+    /// Explicit angular-grid rows (0..63), e.g. `2,7,12,16`.
+    #[arg(long, value_delimiter = ',', conflicts_with = "random")]
+    pub rows: Option<Vec<usize>>,
+    /// About N random LiDAR points instead of beams.
+    #[arg(long)]
+    pub random: Option<usize>,
+    /// torchvision ImageNet ResNet `.pth` to initialise the encoders from.
+    #[arg(long)]
+    pub imagenet: Option<PathBuf>,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch threads (0 = libtorch's default; 1 on a busy machine).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Data-loading worker threads.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Checkpoint every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// Validate every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub val_every: Option<u64>,
+    /// Validation GT.
+    #[arg(long, value_enum)]
+    pub val_gt: Option<GtSourceArg>,
+    /// Seed of weights, data order and augmentation.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Continue from the newest checkpoint in `--out`.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// GDC parameter set.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum GdcPreset {
+    /// FusionDepth's teacher for beam LiDAR: k 10, pitch band (−0.1°, 4°).
+    Beams,
+    /// Random-point LiDAR: band (−1.5°, 9°).
+    Random,
+    /// Depth completion (full 64-beam input): band (−3°, 9°).
+    Completion,
+}
+
+/// `gdc` arguments.
+#[derive(Debug, Args)]
+pub struct GdcArgs {
+    /// Frames to correct.
+    #[command(flatten)]
+    pub split: SplitArgs,
+    /// Folder of predictions `<index:06>.npy|png` in split order (any resolution: the LiDAR is
+    /// projected with the camera scaled to it).
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// What the predictions hold.
+    #[arg(long, value_enum, default_value_t = PredKind::Depth)]
+    pub pred_kind: PredKind,
+    /// Multiply depth (or divide disparity) by this to get metres (26 for stage-1 network units).
+    #[arg(long, default_value_t = 1.0)]
+    pub pred_scale: f32,
+    /// LiDAR folder inside each drive: `velodyne_points` (raw) or a sparsified one (`4beam`).
+    #[arg(long, default_value = "velodyne_points")]
+    pub lidar_folder: String,
+    /// Sample these beams from the scans on the fly (default: FusionDepth's 4 beams; pass
+    /// `--no-sampling` to use the scans as they are).
+    #[arg(long, value_enum, default_value_t = BeamPreset::Fusiondepth)]
+    pub beam_set: BeamPreset,
+    /// Use the LiDAR folder's scans as they are (e.g. already sparsified).
+    #[arg(long)]
+    pub no_sampling: bool,
+    /// GDC parameters.
+    #[arg(long, value_enum, default_value_t = GdcPreset::Beams)]
+    pub params: GdcPreset,
+    /// Output folder: `<index:06>.npy` (metres) per frame.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write KITTI depth PNGs (uint16, metres × 256).
+    #[arg(long)]
+    pub png: bool,
+    /// Redo frames whose output exists (default: skip them, so an interrupted run resumes).
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
 /// `bench` arguments.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
@@ -346,11 +540,20 @@ pub struct DemoArgs {
     #[arg(long, default_value = "demo")]
     pub out: PathBuf,
     /// Frames in the synthetic drive.
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 40)]
     pub frames: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Training steps of the demo model (0 = skip training: priors only).
+    #[arg(long, default_value_t = 240)]
+    pub train_steps: u64,
+    /// Network input `WxH` of the demo model.
+    #[arg(long, default_value = "192x64")]
+    pub size: String,
+    /// libtorch threads of the demo training (0 = libtorch's default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
 /// Parses `WxH` such as `640x192`.

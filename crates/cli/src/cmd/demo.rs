@@ -1,11 +1,13 @@
 //! `fusiondepth demo`: the pipeline end to end on a built-in synthetic drive.
 //!
 //! Generates a KITTI-format drive, samples 4 beams from its 64-beam scans, builds the network
-//! inputs (LiDAR map, PDR) and the official GT, and evaluates the depth estimators available
-//! without a trained network — a ground-plane prior and that prior corrected by GDC with the 4
-//! beams — writing depth/error images and a metrics table. (Stage-1/2 networks join this table
-//! once training lands.)
+//! inputs (LiDAR map, PDR) and the official GT, trains a small stage-1 FusionDepth model on the
+//! training frames for a few minutes, and evaluates it (alone and with GDC) next to two
+//! estimators that need no learning — a ground-plane prior and that prior corrected by GDC with
+//! the 4 beams — on the held-out test frames, writing depth/error images and a metrics table.
 
+use super::eval_model::{protocol_table, ModelEvalOptions, ProtocolRows};
+use crate::args::GtSourceArg;
 use crate::args::{
     BeamPreset, DemoArgs, DepthKindArg, GtFormat, PdrArgs, PdrModeArg, PixelArg, SparsifyArgs,
     SplitArgs,
@@ -15,9 +17,8 @@ use fd_geom::projection::project_velodyne;
 use fd_geom::DepthMap;
 use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
 use fd_kitti::{Camera, KittiRaw};
-use fd_metrics::{
-    eigen_metrics, format_table, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling, TableStyle,
-};
+use fd_train::eval::GtSource;
+use fd_train::RunConfig;
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -42,13 +43,6 @@ fn ground_plane_prior(size: fd_geom::ImageSize, fy: f32, cy: f32) -> DepthMap {
     d
 }
 
-/// One evaluated estimator: its per-image metrics (median-scaled and metric) and images.
-struct Row {
-    label: &'static str,
-    median: MetricsAccumulator<EigenMetrics>,
-    metric: MetricsAccumulator<EigenMetrics>,
-}
-
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> Result<()> {
     let out = &args.out;
@@ -59,7 +53,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         ..Default::default()
     };
     eprintln!(
-        "[1/5] generating a {}-frame synthetic drive in {}",
+        "[1/7] generating a {}-frame synthetic drive in {}",
         cfg.frames,
         data.display()
     );
@@ -70,7 +64,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         split: test_split.clone(),
     };
 
-    eprintln!("[2/5] sampling 4 beams (rows 2,7,12,16) from the 64-beam scans");
+    eprintln!("[2/7] sampling 4 beams (rows 2,7,12,16) from the 64-beam scans");
     for name in ["train_files.txt", "val_files.txt", "test_files.txt"] {
         super::sparsify::run(SparsifyArgs {
             split: SplitArgs {
@@ -85,7 +79,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         })?;
     }
 
-    eprintln!("[3/5] building PDRs (640x192, official stencil) of the test frames");
+    eprintln!("[3/7] building PDRs (640x192, official stencil) of the test frames");
     super::pdr::run(PdrArgs {
         split: split_args.clone(),
         lidar_folder: "4beam".into(),
@@ -97,7 +91,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         out: out.join("pdr"),
     })?;
 
-    eprintln!("[4/5] exporting the official GT (64 beams, velodyne x, devkit pixels)");
+    eprintln!("[4/7] exporting the official GT (64 beams, velodyne x, devkit pixels)");
     super::export_gt::run(crate::args::ExportGtArgs {
         split: split_args.clone(),
         depth: DepthKindArg::VeloX,
@@ -107,27 +101,73 @@ pub fn run(args: DemoArgs) -> Result<()> {
         out: out.join("gt"),
     })?;
 
-    eprintln!("[5/5] evaluating: ground-plane prior, prior + GDC (4 beams)");
-    let rows = evaluate(&data, &test_split, out)?;
+    eprintln!("[5/7] evaluating the estimators without learning: ground-plane prior, prior + GDC");
+    let mut rows = evaluate(&data, &test_split, out)?;
+
+    if args.train_steps > 0 {
+        let size = crate::args::parse_size(&args.size)?;
+        let mut cfg = RunConfig {
+            data_dir: data.clone(),
+            train_split: drive.split_dir.join("train_files.txt"),
+            val_split: Some(drive.split_dir.join("val_files.txt")),
+            out_dir: out.join("train"),
+            seed: args.seed,
+            checkpoint_every: 100,
+            val_every: 0,
+            val_max_frames: 8,
+            val_gt: GtSource::SynthNpy,
+            torch_threads: args.threads,
+            ..RunConfig::default()
+        };
+        cfg.data.input_hw = [size.height, size.width];
+        // A short run: batch 4 at twice the official rate, one schedule step for the whole run.
+        cfg.optim.batch_size = 4;
+        cfg.optim.lr = Some(2e-4);
+        cfg.optim.epochs = Some(10_000);
+        cfg.optim.max_steps = Some(args.train_steps);
+        eprintln!(
+            "[6/7] training stage 1 (DepthNet + PoseNet, {}x{}, batch 4) for {} steps into {}",
+            size.width,
+            size.height,
+            args.train_steps,
+            cfg.out_dir.display()
+        );
+        let summary = super::train::train_with_progress(&cfg)?;
+        let ckpt = summary
+            .last_checkpoint
+            .ok_or_else(|| anyhow::anyhow!("training wrote no checkpoint"))?;
+        eprintln!("[7/7] evaluating the trained model ({})", ckpt.display());
+        let (model, meta) = super::eval_model::load_model(&ckpt, "cpu")?;
+        let raw = KittiRaw::new(&data);
+        let frames: Vec<_> = fd_kitti::split::read_split(&test_split)?
+            .frames()
+            .cloned()
+            .collect();
+        rows.extend(super::eval_model::evaluate_model(
+            &model,
+            &meta,
+            tch::Device::Cpu,
+            &raw,
+            &frames,
+            &ModelEvalOptions {
+                label: "FusionDepth stage 1",
+                gt_source: GtSourceArg::Velodyne,
+                gdc: true,
+                images: Some(&out.join("images")),
+                num_images: 3,
+            },
+        )?);
+    }
+
     let mut table = String::from(
-        "Eigen metrics on the synthetic test frames (Garg crop, depth in (1e-3, 80) m)\n\n",
+        "Eigen metrics on the synthetic test frames (GT: projected 64-beam velodyne; Garg crop, \
+         depth in (1e-3, 80) m)\n\n",
     );
-    let median: Vec<(&str, EigenMetrics)> = rows
-        .iter()
-        .filter_map(|r| r.median.summary().map(|s| (r.label, s.mean)))
-        .collect();
-    let metric: Vec<(&str, EigenMetrics)> = rows
-        .iter()
-        .filter_map(|r| r.metric.summary().map(|s| (r.label, s.mean)))
-        .collect();
-    table.push_str("Per-image median scaling to GT (the paper's protocol):\n\n");
-    table.push_str(&format_table(&median, TableStyle::Markdown));
-    table.push_str("\nMetric (no GT scaling):\n\n");
-    table.push_str(&format_table(&metric, TableStyle::Markdown));
+    table.push_str(&protocol_table(&rows));
     println!("{table}");
     fd_kitti::atomic::write_bytes_atomic(&out.join("metrics.md"), table.as_bytes())?;
     println!(
-        "images: {0}/images (depth, error), {0}/pdr, GT: {0}/gt, drive: {1}",
+        "images: {0}/images (rgb, depth, error), {0}/pdr, GT: {0}/gt, drive: {1}, training logs: {0}/train",
         out.display(),
         data.display()
     );
@@ -135,15 +175,16 @@ pub fn run(args: DemoArgs) -> Result<()> {
 }
 
 /// Evaluates the estimators over the split and writes images of the first frames.
-fn evaluate(data: &Path, split_path: &Path, out: &Path) -> Result<Vec<Row>> {
+fn evaluate(data: &Path, split_path: &Path, out: &Path) -> Result<Vec<ProtocolRows>> {
     let raw = KittiRaw::new(data);
     let split = fd_kitti::split::read_split(split_path)?;
     let frames: Vec<_> = split.frames().cloned().collect();
     let images = out.join("images");
     let params = fd_gdc::GdcParams::fusiondepth_beams();
-    let results: Vec<Result<(DepthMap, DepthMap, DepthMap)>> = frames
+    type Maps = (DepthMap, DepthMap, DepthMap, DepthMap);
+    let results: Vec<Result<Maps>> = frames
         .par_iter()
-        .map(|frame| -> Result<(DepthMap, DepthMap, DepthMap)> {
+        .map(|frame| -> Result<Maps> {
             let calib = raw.calibration(frame.drive.date())?;
             let cam = calib.camera(Camera::Left)?;
             let image_from_velo = calib.image_from_velo(Camera::Left)?;
@@ -168,34 +209,18 @@ fn evaluate(data: &Path, split_path: &Path, out: &Path) -> Result<Vec<Row>> {
             let corrected = fd_gdc::correct(&prior, &lidar4, &gdc_calib, &params)
                 .with_context(|| format!("GDC on {}", super::frame_label(frame)))?
                 .depth_m;
-            Ok((gt, prior, corrected))
+            Ok((gt, lidar4, prior, corrected))
         })
         .collect();
     let mut rows = vec![
-        Row {
-            label: "ground-plane prior",
-            median: MetricsAccumulator::new(),
-            metric: MetricsAccumulator::new(),
-        },
-        Row {
-            label: "prior + GDC (4 beams)",
-            median: MetricsAccumulator::new(),
-            metric: MetricsAccumulator::new(),
-        },
+        ProtocolRows::new("ground-plane prior"),
+        ProtocolRows::new("prior + GDC (4 beams)"),
     ];
     for (i, (frame, r)) in frames.iter().zip(results).enumerate() {
-        let (gt, prior, corrected) = r?;
+        let (gt, lidar4, prior, corrected) = r?;
         let id = super::frame_label(frame);
         for (row, pred) in rows.iter_mut().zip([&prior, &corrected]) {
-            let med = EigenConfig::default();
-            let met = EigenConfig {
-                scaling: Scaling::None,
-                ..Default::default()
-            };
-            row.median
-                .push(id.clone(), eigen_metrics(pred, &gt, None, &med)?);
-            row.metric
-                .push(id.clone(), eigen_metrics(pred, &gt, None, &met)?);
+            row.push(&id, pred, &gt, &lidar4)?;
         }
         if i < 3 {
             let opts = ColorizeOptions::default();

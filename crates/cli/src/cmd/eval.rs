@@ -37,7 +37,7 @@ pub(crate) fn depth_files(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
 }
 
 /// The file for `stem` in `dir` (`.npy` preferred over `.png`).
-fn find(dir: &Path, stem: &str) -> Result<PathBuf> {
+pub(crate) fn find(dir: &Path, stem: &str) -> Result<PathBuf> {
     for ext in ["npy", "png"] {
         let p = dir.join(format!("{stem}.{ext}"));
         if p.is_file() {
@@ -86,11 +86,17 @@ pub(crate) fn prediction_at(
 
 /// Evaluates the folder pair and prints the table.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let gts = depth_files(&args.gt)?;
+    if args.model.is_some() {
+        return super::eval_model::run(&args);
+    }
+    let (Some(gt_dir), Some(pred_dir)) = (&args.gt, &args.pred) else {
+        anyhow::bail!("give either --gt and --pred (files) or --model, --data and --split");
+    };
+    let gts = depth_files(gt_dir)?;
     anyhow::ensure!(
         !gts.is_empty(),
         "{}: no GT files (`<index>.npy|png`)",
-        args.gt.display()
+        gt_dir.display()
     );
     if args.scaling == ScalingArg::Lidar {
         anyhow::ensure!(args.lidar.is_some(), "--scaling lidar needs --lidar DIR");
@@ -125,7 +131,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let pb = crate::progress::bar(gts.len() as u64, "images");
     for (i, (stem, gt_path)) in gts.iter().enumerate() {
         let gt = fd_kitti::depth_io::read_depth(gt_path)?;
-        let pred_path = find(&args.pred, stem)?;
+        let pred_path = find(pred_dir, stem)?;
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
         let pred = prediction_at(pred, args.pred_kind, args.pred_scale, &gt)
             .with_context(|| format!("prediction {}", pred_path.display()))?;

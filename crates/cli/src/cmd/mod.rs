@@ -3,11 +3,14 @@
 mod bench;
 mod demo;
 mod eval;
+mod eval_model;
 mod export_gt;
+mod gdc;
 mod pdr;
 mod project;
 mod sparsify;
 mod synth;
+mod train;
 
 use crate::args::{Command, DepthKindArg, PixelArg, SplitArgs};
 use anyhow::{Context, Result};
@@ -26,6 +29,8 @@ pub fn run(command: Command) -> Result<()> {
         Command::ExportGt(a) => export_gt::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Gdc(a) => gdc::run(a),
         Command::Demo(a) => demo::run(a),
     }
 }

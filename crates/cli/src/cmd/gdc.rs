@@ -1,0 +1,130 @@
+//! `fusiondepth gdc`: batch graph-based depth correction of a split's depth predictions with the
+//! frames' sparse LiDAR (the stage-2 "enhanced depth" teacher, or post-processing), in parallel
+//! and resumable: finished frames are skipped, every file is written atomically, and a failed
+//! frame is reported by name without stopping the batch.
+
+use super::{for_each_parallel, indexed_path, open_split, read_lidar};
+use crate::args::{GdcArgs, GdcPreset, PredKind};
+use anyhow::{Context, Result};
+use fd_geom::projection::{project_velodyne_scaled, DepthKind, ProjectionOptions};
+use fd_geom::sparsify::BeamSampler;
+use fd_kitti::FrameRef;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The GDC parameter set of a preset.
+fn params(preset: GdcPreset) -> fd_gdc::GdcParams {
+    match preset {
+        GdcPreset::Beams => fd_gdc::GdcParams::fusiondepth_beams(),
+        GdcPreset::Random => fd_gdc::GdcParams::fusiondepth_random(),
+        GdcPreset::Completion => fd_gdc::GdcParams::completion(),
+    }
+}
+
+/// True when `path` holds a readable depth map (a finished frame of an earlier run).
+fn finished(path: &Path) -> bool {
+    path.is_file() && fd_kitti::depth_io::read_depth(path).is_ok()
+}
+
+/// Runs the command.
+pub fn run(args: GdcArgs) -> Result<()> {
+    let (raw, split) = open_split(&args.split)?;
+    let frames: Vec<FrameRef> = split.frames().cloned().collect();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let sampler = if args.no_sampling {
+        None
+    } else {
+        Some(BeamSampler::new(fd_geom::sparsify::BeamSelection::Rows(
+            super::sparsify::preset_rows(args.beam_set),
+        ))?)
+    };
+    let params = params(args.params);
+    let skipped = AtomicUsize::new(0);
+    let iterations = AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    let result = for_each_parallel(&frames, "frames", super::frame_label, |i, frame| {
+        let out_npy = indexed_path(&args.out, i, "npy");
+        if !args.overwrite && finished(&out_npy) {
+            skipped.fetch_add(1, Ordering::Relaxed);
+            return Ok(());
+        }
+        let pred_path = super::eval::find(&args.pred, &format!("{i:06}"))?;
+        let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
+        let pred_m = to_depth(pred, args.pred_kind, args.pred_scale)
+            .with_context(|| format!("prediction {}", pred_path.display()))?;
+        let corrected = correct_frame(&raw, frame, &pred_m, &args.lidar_folder, &sampler, &params)?;
+        iterations.fetch_add(corrected.cg.iterations, Ordering::Relaxed);
+        fd_kitti::depth_io::write_depth_npy(&out_npy, &corrected.depth_m)?;
+        if args.png {
+            fd_kitti::depth_io::write_depth_png(
+                &indexed_path(&args.out, i, "png"),
+                &corrected.depth_m,
+            )?;
+        }
+        Ok(())
+    });
+    let skipped = skipped.into_inner();
+    let done = frames.len() - skipped;
+    println!(
+        "GDC: {done} frames corrected, {skipped} already done, into {} ({:.2} s; mean {:.1} CG iterations)",
+        args.out.display(),
+        started.elapsed().as_secs_f64(),
+        iterations.into_inner() as f64 / done.max(1) as f64
+    );
+    result
+}
+
+/// Prediction file contents as depth in metres.
+fn to_depth(pred: fd_geom::DepthMap, kind: PredKind, scale: f32) -> Result<fd_geom::DepthMap> {
+    let size = pred.size();
+    let v: Vec<f32> = pred
+        .into_vec()
+        .into_iter()
+        .map(|x| match kind {
+            PredKind::Depth => x * scale,
+            PredKind::Disparity if x > 0.0 => scale / x,
+            PredKind::Disparity => 0.0,
+        })
+        .collect();
+    Ok(fd_geom::DepthMap::from_vec(size, v)?)
+}
+
+/// GDC of one frame's prediction at its own resolution: the sparse LiDAR is projected with the
+/// frame camera's P scaled to the prediction size (as GDC lifts pixels with that P).
+pub(crate) fn correct_frame(
+    raw: &fd_kitti::KittiRaw,
+    frame: &FrameRef,
+    pred_m: &fd_geom::DepthMap,
+    lidar_folder: &str,
+    sampler: &Option<BeamSampler>,
+    params: &fd_gdc::GdcParams,
+) -> Result<fd_gdc::GdcOutput> {
+    let calib = raw.calibration(frame.drive.date())?;
+    let cam = calib.camera(frame.camera)?;
+    let image_from_velo = calib.image_from_velo(frame.camera)?;
+    let size = pred_m.size();
+    let sx = size.width as f64 / cam.size.width as f64;
+    let sy = size.height as f64 / cam.size.height as f64;
+    let mut cloud = read_lidar(raw, frame, lidar_folder)?;
+    if let Some(s) = sampler {
+        cloud = s.sample(&cloud);
+    }
+    let opts = ProjectionOptions {
+        depth: DepthKind::CameraZ,
+        ..ProjectionOptions::default()
+    };
+    let lidar = project_velodyne_scaled(&cloud, &image_from_velo, sx, sy, size, &opts)?
+        .to_depth_map();
+    // The P of the resized image under the same centre mapping as the projection
+    // (x' = (x + 0.5)·s − 0.5), so GDC lifts each pixel along the ray its LiDAR point came from.
+    let mut p = cam.p_rect;
+    for c in 0..4 {
+        let w = p[(2, c)];
+        p[(0, c)] = p[(0, c)] * sx + (0.5 * sx - 0.5) * w;
+        p[(1, c)] = p[(1, c)] * sy + (0.5 * sy - 0.5) * w;
+    }
+    let gdc_calib = fd_gdc::GdcCalib::from_matrix(&p)?;
+    fd_gdc::correct(pred_m, &lidar, &gdc_calib, params)
+        .with_context(|| format!("GDC on {}", super::frame_label(frame)))
+}

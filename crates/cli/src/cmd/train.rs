@@ -1,0 +1,211 @@
+//! `fusiondepth train`: stage-1 training (DepthNet + PoseNet) with a progress bar showing the
+//! loss, samples/s and ETA; validation lines and checkpoints are printed as they happen.
+
+use crate::args::{FusionArg, GtSourceArg, LidarLossArg, TrainArgs};
+use anyhow::{Context, Result};
+use fd_geom::sparsify::{BeamRows, BeamSelection};
+use fd_nn::Fusion;
+use fd_train::eval::{GtSource, Protocol};
+use fd_train::{LidarLoss, RunConfig, StepReport, TrainSummary};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::ops::ControlFlow;
+use std::path::Path;
+
+/// Reads a run configuration: TOML for `.toml`, JSON otherwise.
+pub(crate) fn read_config(path: &Path) -> Result<RunConfig> {
+    let is_toml = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
+    if !is_toml {
+        return Ok(RunConfig::from_json_file(path)?);
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the run configuration {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("{}: invalid run configuration", path.display()))
+}
+
+/// The fd-nn fusion mode of a flag.
+pub(crate) fn fusion(arg: FusionArg) -> Fusion {
+    match arg {
+        FusionArg::Feature => Fusion::Feature,
+        FusionArg::ImageOnly => Fusion::ImageOnly,
+        FusionArg::InputSparse => Fusion::InputSparse,
+        FusionArg::InputPdr => Fusion::InputPdr,
+        FusionArg::Output => Fusion::Output,
+    }
+}
+
+/// The fd-train GT source of a flag.
+pub(crate) fn gt_source(arg: GtSourceArg) -> GtSource {
+    match arg {
+        GtSourceArg::Velodyne => GtSource::Velodyne,
+        GtSourceArg::Synth => GtSource::SynthNpy,
+    }
+}
+
+/// The configuration file (or the official defaults) with the flags applied on top.
+pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
+    let mut cfg = match &args.config {
+        Some(path) => read_config(path)?,
+        None => RunConfig::default(),
+    };
+    if let Some(v) = &args.data {
+        cfg.data_dir = v.clone();
+    }
+    if let Some(v) = &args.split {
+        cfg.train_split = v.clone();
+    }
+    if let Some(v) = &args.val_split {
+        cfg.val_split = Some(v.clone());
+    }
+    if let Some(v) = &args.out {
+        cfg.out_dir = v.clone();
+    }
+    if let Some(size) = &args.size {
+        let s = crate::args::parse_size(size)?;
+        cfg.data.input_hw = [s.height, s.width];
+    }
+    if let Some(v) = args.batch_size {
+        cfg.optim.batch_size = v;
+    }
+    if let Some(v) = args.epochs {
+        cfg.optim.epochs = Some(v);
+    }
+    if let Some(v) = args.lr {
+        cfg.optim.lr = Some(v);
+    }
+    if let Some(v) = args.max_steps {
+        cfg.optim.max_steps = Some(v);
+    }
+    if let Some(v) = args.fusion {
+        cfg.model.fusion = fusion(v);
+    }
+    if let Some(v) = args.lidar_loss {
+        cfg.loss.lidar = match v {
+            LidarLossArg::Official => LidarLoss::default(),
+            LidarLossArg::Metric => LidarLoss::Metric,
+            LidarLossArg::Off => LidarLoss::Off,
+        };
+    }
+    if let Some(points) = args.random {
+        anyhow::ensure!(points > 0, "--random must be at least 1");
+        cfg.data.beams = BeamSelection::Random {
+            points,
+            seed: args.seed.unwrap_or(cfg.seed),
+        };
+    } else if let Some(rows) = &args.rows {
+        cfg.data.beams = BeamSelection::Rows(BeamRows::new(rows.clone())?);
+    } else if let Some(preset) = args.beams {
+        cfg.data.beams = BeamSelection::Rows(super::sparsify::preset_rows(preset));
+    }
+    if let Some(v) = &args.imagenet {
+        cfg.model.imagenet = Some(v.clone());
+    }
+    if let Some(v) = &args.device {
+        cfg.device = v.clone();
+    }
+    if let Some(v) = args.threads {
+        cfg.torch_threads = v;
+    }
+    if let Some(v) = args.workers {
+        cfg.data.workers = v;
+    }
+    if let Some(v) = args.checkpoint_every {
+        cfg.checkpoint_every = v;
+    }
+    if let Some(v) = args.val_every {
+        cfg.val_every = v;
+    }
+    if let Some(v) = args.val_gt {
+        cfg.val_gt = gt_source(v);
+    }
+    if let Some(v) = args.seed {
+        cfg.seed = v;
+    }
+    cfg.resume |= args.resume;
+    Ok(cfg)
+}
+
+/// Runs the command.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let cfg = run_config(&args)?;
+    if args.print_config {
+        print!(
+            "{}",
+            toml::to_string(&cfg).context("formatting the configuration")?
+        );
+        return Ok(());
+    }
+    anyhow::ensure!(
+        !cfg.data_dir.as_os_str().is_empty() && !cfg.train_split.as_os_str().is_empty(),
+        "give the data root and the training split (--data, --split, or a --config)"
+    );
+    anyhow::ensure!(
+        cfg.data_dir.is_dir(),
+        "data root {} is not a folder",
+        cfg.data_dir.display()
+    );
+    let summary = train_with_progress(&cfg)?;
+    println!(
+        "trained {} steps ({} in this run, {:.2} samples/s); last checkpoint: {}",
+        summary.steps,
+        summary.steps_this_run,
+        summary.samples_per_s,
+        summary
+            .last_checkpoint
+            .as_deref()
+            .map_or_else(|| "none".into(), |p| p.display().to_string())
+    );
+    println!(
+        "logs: {0}/train_log.csv, {0}/loss_curve.png",
+        cfg.out_dir.display()
+    );
+    Ok(())
+}
+
+/// Trains `cfg` with a progress bar (loss, samples/s, ETA) and prints validation results.
+pub(crate) fn train_with_progress(cfg: &RunConfig) -> Result<TrainSummary> {
+    let pb = ProgressBar::new(0);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{spinner} step {pos}/{len} [{bar:30}] {msg} (elapsed {elapsed}, ETA {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let mut progress = |r: &StepReport| {
+        if pb.length() != Some(r.total_steps) {
+            pb.set_length(r.total_steps);
+        }
+        pb.set_position(r.step);
+        pb.set_message(format!(
+            "epoch {} loss {:.4} lr {:.1e} {:.2} samples/s",
+            r.epoch, r.loss, r.lr, r.samples_per_s
+        ));
+        if let Some(val) = &r.val {
+            let line = |p: Protocol| {
+                val.get(p).map_or_else(String::new, |s| {
+                    format!(
+                        "{p:?}: AbsRel {:.4} RMSE {:.3}",
+                        s.mean.abs_rel, s.mean.rmse
+                    )
+                })
+            };
+            pb.println(format!(
+                "step {} validation  {}  {}  {}",
+                r.step,
+                line(Protocol::MedianGt),
+                line(Protocol::Metric),
+                line(Protocol::MedianLidar)
+            ));
+        }
+        if let Some(ck) = &r.checkpoint {
+            pb.println(format!("step {} checkpoint {}", r.step, ck.display()));
+        }
+        ControlFlow::Continue(())
+    };
+    let summary = fd_train::train(cfg, &mut progress)
+        .with_context(|| format!("training into {}", cfg.out_dir.display()));
+    pb.finish_and_clear();
+    summary
+}

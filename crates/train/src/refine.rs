@@ -1,0 +1,912 @@
+//! Stage 2 (reference §6.4, §8.2, §10.2): the RefineNet decoder trained on top of the frozen
+//! stage-1 networks with the photometric + smoothness loss of stage 1 and the scale-invariant
+//! distillation term against the cached GDC teacher ([`crate::teacher`]).
+//!
+//! Differences from the official `refiner.py`, on purpose:
+//! - The frozen networks stay in eval mode: BatchNorm uses and keeps its stage-1 running
+//!   statistics (the official `set_train()` lets them drift and saves the drifted values).
+//! - By default the frozen poses' translations are converted to metres (× the stage-1 metres per
+//!   unit) before warping with the refined depth, which the distillation makes metric; the
+//!   official code warps metric depth with poses at the stage-1 scale, so its photometric and
+//!   distillation terms pull towards different scales ([`PoseTranslation::AsPredicted`]).
+//! - The LiDAR-ratio window of the refine maps is the reference's 192×640 Garg window scaled to
+//!   the input size ([`ratio_window_for`]; identical at 192×640).
+//!
+//! A stage-2 checkpoint holds every network (the stage-1 ones unchanged), so one folder is a
+//! usable model. Its metadata keeps the stage-1 preprocessing, `metres_per_unit` included (it
+//! describes the stage-1 decoder that feeds the refine maps); the RefineNet output is metres.
+
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use fd_geom::{DepthMap, ImageSize};
+use fd_kitti::split::read_split;
+use fd_kitti::{FrameRef, KittiRaw};
+use fd_metrics::resize_bilinear_cv2;
+use fd_nn::checkpoint::{Provenance, Stage};
+use fd_nn::geometry::{depth_from_disp, transformation_from_parameters};
+use fd_nn::layers::resize_bilinear;
+use fd_nn::nets::{DepthInput, RefineForward, RefineInput};
+use fd_nn::pose::RelPose;
+use fd_nn::refine::{refine_maps, RatioWindow};
+use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel, FusionNets, PerScale, SourcePoses};
+
+use crate::adam::Adam;
+use crate::batch::TrainBatch;
+use crate::data::{collate, epoch_batches, intrinsics_at, DataConfig, TrainDataset, TrainSample};
+use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
+use crate::losses::{lidar_si_loss, stage1_losses, CommonInputs, LidarLoss, LossConfig, LossTerms, ScaleInputs};
+use crate::teacher::{data_config_for, teacher_path, Stage1Model};
+use crate::trainer::{
+    append_line, latest_checkpoint, select_val_frames, write_checkpoint, LossLog, OptimConfig,
+    StepReport, TrainSummary, OPTIMIZER_FILE, STATE_FILE,
+};
+use crate::warp::{warp, GridConvention};
+use crate::TrainError;
+
+/// How the frozen stage-1 pose translations are used with the refined (metric) depth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseTranslation {
+    /// × the stage-1 metres per unit, consistent with metric depth.
+    #[default]
+    ToMetres,
+    /// As predicted (stage-1 units), as the official refiner does.
+    AsPredicted,
+}
+
+/// Stage-2 loss settings; `Default` is the official refiner's loss.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineLossConfig {
+    /// Photometric, auto-mask and smoothness settings (its LiDAR term is not used).
+    pub photometric: LossConfig,
+    /// Weight on √(mean g² − focus·mean(g)²) at scale 0: 0.008 × 10 × 4 / 4 = 0.08.
+    pub distill_weight: f64,
+    /// |D − G| < gate (metres, 2.0).
+    pub distill_gate_m: f64,
+    /// Steps before the gate applies (0 = official). The fresh RefineNet predicts ≈ 0.2 m
+    /// everywhere, so under the gate the term is empty until the photometric loss has moved it.
+    pub distill_gate_warmup_steps: u64,
+    /// Variance focus of the log error (0.3).
+    pub distill_variance_focus: f64,
+    /// Depth range (metres): G > min, min < D < max (1e‑3, 80).
+    pub distill_range_m: [f64; 2],
+    /// Pose translation scale for the warp.
+    pub pose_translation: PoseTranslation,
+}
+
+impl Default for RefineLossConfig {
+    fn default() -> Self {
+        Self {
+            photometric: LossConfig {
+                lidar: LidarLoss::Off,
+                ..LossConfig::default()
+            },
+            distill_weight: 0.08,
+            distill_gate_m: 2.0,
+            distill_gate_warmup_steps: 0,
+            distill_variance_focus: 0.3,
+            distill_range_m: [1e-3, 80.0],
+            pose_translation: PoseTranslation::default(),
+        }
+    }
+}
+
+impl RefineLossConfig {
+    /// The distillation term as a [`lidar_si_loss`] configuration; `gated` selects the gate.
+    fn distill_config(&self, gated: bool) -> LossConfig {
+        LossConfig {
+            lidar_weight: self.distill_weight,
+            lidar_gate_m: if gated {
+                self.distill_gate_m
+            } else {
+                f64::INFINITY
+            },
+            lidar_variance_focus: self.distill_variance_focus,
+            lidar_range_m: self.distill_range_m,
+            ..LossConfig::default()
+        }
+    }
+}
+
+/// One stage-2 run. The input size and LiDAR preprocessing come from the stage-1 checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineRunConfig {
+    /// Stage-1 checkpoint (ours or an official folder); its networks are frozen.
+    pub stage1_checkpoint: PathBuf,
+    /// Teacher cache written by [`crate::teacher::generate_teacher`].
+    pub teacher_dir: PathBuf,
+    /// KITTI raw root.
+    pub data_dir: PathBuf,
+    /// Training split file.
+    pub train_split: PathBuf,
+    /// Held-out validation split; None = no validation.
+    pub val_split: Option<PathBuf>,
+    /// Where checkpoints and logs go.
+    pub out_dir: PathBuf,
+    /// Augmentation, resize filter, workers (size and LiDAR settings are the checkpoint's).
+    pub data: DataConfig,
+    /// Optimiser (official schedule formulas as in stage 1).
+    pub optim: OptimConfig,
+    /// Losses.
+    pub loss: RefineLossConfig,
+    /// View-synthesis sampling convention.
+    pub grid: GridConvention,
+    /// Seed of the RefineNet init, data order, augmentation and the tie-break noise.
+    pub seed: u64,
+    /// `cpu`, `cuda` or `cuda:N`.
+    pub device: String,
+    /// Checkpoint every this many steps (0 = only at epoch ends).
+    pub checkpoint_every: u64,
+    /// Validate every this many steps (0 = only at epoch ends).
+    pub val_every: u64,
+    /// At most this many validation frames (0 = all).
+    pub val_max_frames: usize,
+    /// Validation GT.
+    pub val_gt: GtSource,
+    /// Continue from the newest checkpoint in `out_dir` if there is one.
+    pub resume: bool,
+    /// libtorch intra-op threads (0 = libtorch's default).
+    pub torch_threads: usize,
+    /// Fail when a training frame has no cached teacher (otherwise it is left out, with a warning).
+    pub require_all_teachers: bool,
+}
+
+impl Default for RefineRunConfig {
+    fn default() -> Self {
+        Self {
+            stage1_checkpoint: PathBuf::new(),
+            teacher_dir: PathBuf::new(),
+            data_dir: PathBuf::new(),
+            train_split: PathBuf::new(),
+            val_split: None,
+            out_dir: PathBuf::from("runs/stage2"),
+            data: DataConfig::default(),
+            optim: OptimConfig::default(),
+            loss: RefineLossConfig::default(),
+            grid: GridConvention::default(),
+            seed: 0,
+            device: "cpu".into(),
+            checkpoint_every: 1000,
+            val_every: 2000,
+            val_max_frames: 200,
+            val_gt: GtSource::Velodyne,
+            resume: false,
+            torch_threads: 0,
+            require_all_teachers: true,
+        }
+    }
+}
+
+impl RefineRunConfig {
+    /// Reads a JSON config (unknown keys are errors).
+    pub fn from_json_file(path: &Path) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+        serde_json::from_slice(&bytes)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+    }
+}
+
+/// The reference's LiDAR-ratio window (rows 78..190, cols 23..617 at 192×640) scaled to
+/// `input_hw`.
+pub fn ratio_window_for(input_hw: [usize; 2]) -> RatioWindow {
+    let [h, w] = input_hw.map(|d| d as i64);
+    let g = RatioWindow::GARG_192X640;
+    RatioWindow {
+        rows: (g.rows.0 * h / 192, g.rows.1 * h / 192),
+        cols: (g.cols.0 * w / 640, g.cols.1 * w / 640),
+    }
+}
+
+/// The stage-2 forward with the frozen part under `no_grad` in eval mode: image-only initial
+/// disparity, refine maps, fused features, then the RefineNet decoder (with autograd when it
+/// is enabled).
+pub fn refine_forward(
+    nets: &FusionNets,
+    input: &RefineInput,
+    window: RatioWindow,
+) -> Result<RefineForward, TrainError> {
+    let refine = nets
+        .refine
+        .as_ref()
+        .ok_or_else(|| TrainError::Config("these networks have no RefineNet".into()))?;
+    check_refinable(&nets.arch)?;
+    let (initial, maps, fused) = tch::no_grad(|| -> Result<_, TrainError> {
+        let fwd = nets.depth.forward_t(
+            &DepthInput {
+                color: input.color,
+                pdr: Some(input.pdr),
+                lidar_div100: None,
+            },
+            false,
+        )?;
+        let initial = nets.depth.decode_image_only(&fwd.image);
+        let maps = refine_maps(
+            &initial.disp[0],
+            input.lidar_div100,
+            input.pdr,
+            input.inv_k,
+            window,
+        )?;
+        let pdr = fwd
+            .pdr
+            .as_ref()
+            .ok_or_else(|| TrainError::Config("missing PDR features".into()))?;
+        Ok((initial, maps, fwd.image.fused_sum(pdr)))
+    })?;
+    let out = refine.forward(&fused, &maps.maps);
+    Ok(RefineForward { initial, maps, out })
+}
+
+fn check_refinable(arch: &Architecture) -> Result<(), TrainError> {
+    if arch.fusion != Fusion::Feature {
+        return Err(TrainError::Config(format!(
+            "RefineNet needs the feature-fusion stage-1 network (image and PDR encoders), not {:?}",
+            arch.fusion
+        )));
+    }
+    Ok(())
+}
+
+/// The loss terms of one stage-2 batch.
+#[derive(Debug)]
+pub struct RefineLossTerms {
+    /// Photometric + smoothness over 4 scales, as stage 1 (its `total` is Σ_s/4).
+    pub photometric: LossTerms,
+    /// Weighted distillation term (0 when no pixel passes the mask).
+    pub distill: Tensor,
+    /// Pixels that passed the distillation mask.
+    pub distill_valid: i64,
+    /// photometric.total + distill.
+    pub total: Tensor,
+}
+
+impl RefineLossTerms {
+    /// `(name, value)` pairs for logs: `total`, `distill`, `distill_valid`, then the stage-1
+    /// photometric terms (its `lidar_*` columns are 0).
+    pub fn named(&self) -> Vec<(String, f64)> {
+        let mut out = vec![
+            ("total".to_owned(), self.total.double_value(&[])),
+            ("distill".to_owned(), self.distill.double_value(&[])),
+            ("distill_valid".to_owned(), self.distill_valid as f64),
+        ];
+        out.extend(
+            self.photometric
+                .named()
+                .into_iter()
+                .skip(1)
+                .filter(|(k, _)| !k.starts_with("lidar_")),
+        );
+        out
+    }
+}
+
+/// What one stage-2 forward computed.
+#[derive(Debug)]
+pub struct Stage2Output {
+    /// RefineNet output (sigmoid disparities per scale).
+    pub refined: RefineForward,
+    /// Refined depth in metres at scale 0 from each upsampled disparity.
+    pub depth_m: PerScale<Tensor>,
+    /// The losses.
+    pub terms: RefineLossTerms,
+}
+
+/// Frozen stage-1 poses (eval mode, no autograd), translations scaled by `scale`.
+fn frozen_poses(nets: &FusionNets, batch: &TrainBatch, scale: f64) -> Result<SourcePoses, TrainError> {
+    let pose = nets
+        .pose
+        .as_ref()
+        .ok_or_else(|| TrainError::Config("stage-2 training needs the stage-1 PoseNet".into()))?;
+    Ok(tch::no_grad(|| {
+        let pdr = nets
+            .arch
+            .pose_pdr
+            .then_some([&batch.pdr.prev, &batch.pdr.cur, &batch.pdr.next]);
+        let p = pose.predict_t(batch.color_aug.as_array(), pdr, false);
+        if scale == 1.0 {
+            return p;
+        }
+        let rescale = |r: RelPose, invert: bool| {
+            let translation = &r.translation * scale;
+            RelPose {
+                src_from_cur: transformation_from_parameters(
+                    &r.axisangle.select(1, 0),
+                    &translation.select(1, 0),
+                    invert,
+                ),
+                axisangle: r.axisangle,
+                translation,
+            }
+        };
+        SourcePoses {
+            prev: rescale(p.prev, true),
+            next: rescale(p.next, false),
+        }
+    }))
+}
+
+/// The stage-2 forward and loss (reference `refiner.py` `process_batch` + `compute_losses`).
+/// `teacher_m`: GDC target `[B,1,H,W]` (metres, flipped with the sample); `metres_per_unit`:
+/// the stage-1 units of the poses; `gated`: whether the |D − G| gate applies.
+pub fn stage2_forward(
+    nets: &FusionNets,
+    batch: &TrainBatch,
+    teacher_m: &Tensor,
+    loss: &RefineLossConfig,
+    grid: GridConvention,
+    metres_per_unit: f64,
+    gated: bool,
+) -> Result<Stage2Output, TrainError> {
+    let [h, w] = batch.hw();
+    let window = ratio_window_for([h as usize, w as usize]);
+    let refined = refine_forward(
+        nets,
+        &RefineInput {
+            color: &batch.color_aug.cur,
+            pdr: &batch.pdr.cur,
+            lidar_div100: &batch.lidar_div100,
+            inv_k: &batch.inv_k,
+        },
+        window,
+    )?;
+    let scale = match loss.pose_translation {
+        PoseTranslation::ToMetres => metres_per_unit,
+        PoseTranslation::AsPredicted => 1.0,
+    };
+    let poses = frozen_poses(nets, batch, scale)?;
+    let disp = &refined.out.disp;
+    let depth_m: PerScale<Tensor> =
+        std::array::from_fn(|s| depth_from_disp(&resize_bilinear(&disp[s], h, w)));
+    let warped: PerScale<[Tensor; 2]> = std::array::from_fn(|s| {
+        [
+            (&batch.color.prev, &poses.prev.src_from_cur),
+            (&batch.color.next, &poses.next.src_from_cur),
+        ]
+        .map(|(src, t)| warp(src, &depth_m[s], &batch.k[0], &batch.inv_k[0], t, grid))
+    });
+    let scales: [ScaleInputs; 4] = std::array::from_fn(|s| ScaleInputs {
+        disp: &disp[s],
+        depth: &depth_m[s],
+        color_s: &batch.color_pyramid[s],
+        warped: [&warped[s][0], &warped[s][1]],
+    });
+    let common = CommonInputs {
+        target: &batch.color.cur,
+        sources: [&batch.color.prev, &batch.color.next],
+        lidar_div100: &batch.lidar_div100,
+    };
+    let photo_cfg = LossConfig {
+        lidar: LidarLoss::Off,
+        ..loss.photometric.clone()
+    };
+    let (photometric, _) = stage1_losses(&common, &scales, &photo_cfg);
+    let (distill, distill_valid) = lidar_si_loss(&depth_m[0], teacher_m, &loss.distill_config(gated));
+    let total = &photometric.total + &distill;
+    Ok(Stage2Output {
+        refined,
+        depth_m,
+        terms: RefineLossTerms {
+            photometric,
+            distill,
+            distill_valid,
+            total,
+        },
+    })
+}
+
+/// Refined depth in metres `[1,1,H,W]` at the network resolution for one prepared frame
+/// (eval mode; `data` supplies the intrinsics of the refine maps).
+pub fn predict_refined_depth(
+    nets: &FusionNets,
+    frame: &EvalFrame,
+    data: &DataConfig,
+    device: Device,
+) -> Result<Tensor, TrainError> {
+    let s = frame.color.size();
+    let (h, w) = (s[2], s[3]);
+    let hw = [h as usize, w as usize];
+    let inv_k: PerScale<Tensor> = std::array::from_fn(|sc| {
+        let (_, inv) = intrinsics_at(data.intrinsics, hw, sc);
+        Tensor::from_slice(&inv).view([4, 4]).to_device(device)
+    });
+    tch::no_grad(|| {
+        let color = frame.color.to_device(device);
+        let pdr = frame.pdr.to_device(device);
+        let lidar = frame.lidar_div100.to_device(device);
+        let fwd = refine_forward(
+            nets,
+            &RefineInput {
+                color: &color,
+                pdr: &pdr,
+                lidar_div100: &lidar,
+                inv_k: &inv_k,
+            },
+            ratio_window_for(hw),
+        )?;
+        Ok(depth_from_disp(&resize_bilinear(&fwd.out.disp[0], h, w)))
+    })
+}
+
+/// 1/(refined depth in metres) at the network resolution, the form [`evaluate_with`] and the
+/// official scripts take (cv2 resize of the disparity to the GT size, then invert).
+pub fn predict_refined_disparity(
+    nets: &FusionNets,
+    frame: &EvalFrame,
+    data: &DataConfig,
+    device: Device,
+) -> Result<DepthMap, TrainError> {
+    let depth = predict_refined_depth(nets, frame, data, device)?;
+    let s = depth.size();
+    let v: Vec<f32> = Vec::try_from(
+        depth
+            .reciprocal()
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .flatten(0, -1),
+    )?;
+    Ok(DepthMap::from_vec(
+        ImageSize::new(s[3] as usize, s[2] as usize),
+        v,
+    )?)
+}
+
+/// Evaluates the RefineNet output of a stage-2 model (metric protocol: metres, factor 1).
+pub fn evaluate_refined(
+    nets: &FusionNets,
+    raw: &KittiRaw,
+    frames: &[FrameRef],
+    data: &DataConfig,
+    gt: GtSource,
+    device: Device,
+) -> Result<EvalSummary, TrainError> {
+    evaluate_with(
+        &|f| predict_refined_disparity(nets, f, data, device),
+        raw,
+        frames,
+        data,
+        gt,
+        1.0,
+    )
+}
+
+/// Stage-2 resume state stored next to each checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RefineState {
+    /// Steps done.
+    pub step: u64,
+    /// Epoch in progress.
+    pub epoch: u64,
+    /// Batches of that epoch already done.
+    pub batch_in_epoch: u64,
+    /// Adam's bias-correction counter.
+    pub adam_steps: u64,
+    /// The config of the run.
+    pub config: RefineRunConfig,
+}
+
+/// Stage-1 variables the refiner keeps frozen: every variable outside the RefineNet.
+fn is_refine_var(name: &str) -> bool {
+    name.starts_with("refine2d_decoder.")
+}
+
+fn copy_vars(dst: &FusionModel, src: &FusionModel, what: &Path, all: bool) -> Result<(), TrainError> {
+    let from = src.vs.variables();
+    tch::no_grad(|| -> Result<(), TrainError> {
+        for (k, mut v) in dst.vs.variables() {
+            match from.get(&k) {
+                Some(s) => {
+                    v.f_copy_(s)?;
+                }
+                None if all || !is_refine_var(&k) => {
+                    return Err(TrainError::Config(format!("{}: lacks {k}", what.display())));
+                }
+                None => {}
+            }
+        }
+        Ok(())
+    })
+}
+
+/// A batch and its teachers, from the background loader.
+type Stage2Item = Result<(TrainBatch, Tensor), TrainError>;
+
+/// Like [`crate::data::Loader`], adding each sample's teacher (native `.npy` → cv2 bilinear to
+/// the input size → flipped with the sample).
+struct Stage2Loader {
+    rx: Receiver<Stage2Item>,
+    handle: Option<JoinHandle<()>>,
+}
+
+fn teacher_plane(
+    dataset: &TrainDataset,
+    teacher_dir: &Path,
+    sample: &TrainSample,
+) -> Result<Vec<f32>, TrainError> {
+    let frame = &dataset.frames()[sample.index];
+    let path = teacher_path(teacher_dir, frame);
+    let native = fd_kitti::depth_io::read_depth_npy(&path)?;
+    let [h, w] = dataset.config().input_hw;
+    let small = resize_bilinear_cv2(&native, ImageSize::new(w, h)).map_err(|e| TrainError::Sample {
+        index: sample.index,
+        frame: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    Ok(if sample.flipped {
+        small.flipped_lr().into_vec()
+    } else {
+        small.into_vec()
+    })
+}
+
+impl Stage2Loader {
+    fn start(
+        dataset: Arc<TrainDataset>,
+        teacher_dir: PathBuf,
+        batches: Vec<Vec<usize>>,
+        seed: u64,
+        epoch: u64,
+    ) -> Result<Self, TrainError> {
+        let cfg = dataset.config().clone();
+        let (tx, rx) = sync_channel(cfg.prefetch.max(1));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.workers)
+            .thread_name(|i| format!("fd-refine-data-{i}"))
+            .build()
+            .map_err(|e| TrainError::Loader(e.to_string()))?;
+        let handle = std::thread::Builder::new()
+            .name("fd-refine-loader".into())
+            .spawn(move || {
+                let [h, w] = cfg.input_hw.map(|d| d as i64);
+                for idx in batches {
+                    let item = pool.install(|| {
+                        idx.par_iter()
+                            .map(|&i| {
+                                let s = dataset.sample(i, seed, epoch)?;
+                                let t = teacher_plane(&dataset, &teacher_dir, &s)?;
+                                Ok((s, t))
+                            })
+                            .collect::<Result<Vec<_>, TrainError>>()
+                    });
+                    let item = item.and_then(|pairs| {
+                        let (samples, planes): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
+                        let batch = collate(&samples, &cfg)?;
+                        let flat: Vec<f32> = planes.concat();
+                        let teacher = Tensor::from_slice(&flat).view([samples.len() as i64, 1, h, w]);
+                        Ok((batch, teacher))
+                    });
+                    let failed = item.is_err();
+                    if tx.send(item).is_err() || failed {
+                        return;
+                    }
+                }
+            })
+            .map_err(|e| TrainError::Loader(e.to_string()))?;
+        Ok(Self {
+            rx,
+            handle: Some(handle),
+        })
+    }
+}
+
+impl Iterator for Stage2Loader {
+    type Item = Stage2Item;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.rx.recv().ok()
+    }
+}
+
+impl Drop for Stage2Loader {
+    fn drop(&mut self) {
+        let (_tx, rx) = sync_channel(1);
+        drop(std::mem::replace(&mut self.rx, rx));
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// The training frames that have a teacher; missing ones are an error under
+/// `require_all_teachers`, else left out with a warning.
+fn frames_with_teachers(cfg: &RefineRunConfig) -> Result<Vec<FrameRef>, TrainError> {
+    let all: Vec<FrameRef> = read_split(&cfg.train_split)?.frames().cloned().collect();
+    let (have, missing): (Vec<_>, Vec<_>) = all
+        .into_iter()
+        .partition(|f| teacher_path(&cfg.teacher_dir, f).is_file());
+    if !missing.is_empty() {
+        let names: Vec<String> = missing
+            .iter()
+            .take(5)
+            .map(|f| format!("{} {} {:?}", f.drive.folder(), f.frame, f.camera))
+            .collect();
+        let msg = format!(
+            "{} of {} training frames have no teacher in {} (e.g. {}); run the GDC step first",
+            missing.len(),
+            missing.len() + have.len(),
+            cfg.teacher_dir.display(),
+            names.join(", ")
+        );
+        if cfg.require_all_teachers {
+            return Err(TrainError::Config(msg));
+        }
+        tracing::warn!("{msg}; training without them");
+    }
+    Ok(have)
+}
+
+/// Runs (or resumes) stage-2 training. `progress` is called after every step and may stop the
+/// run with `ControlFlow::Break` (nothing more is written then, as after a crash).
+pub fn train_refine(
+    cfg: &RefineRunConfig,
+    progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
+) -> Result<TrainSummary, TrainError> {
+    let device = fd_nn::parse_device(&cfg.device)?;
+    if cfg.torch_threads > 0 {
+        tch::set_num_threads(cfg.torch_threads as i32);
+    }
+    if cfg.optim.batch_size == 0 {
+        return Err(TrainError::Config("batch_size must be at least 1".into()));
+    }
+    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| TrainError::io(&cfg.out_dir, e))?;
+    let stage1 = Stage1Model::load(&cfg.stage1_checkpoint, device)?;
+    let s1_arch = stage1.model.nets.arch;
+    check_refinable(&s1_arch)?;
+    if !s1_arch.pose {
+        return Err(TrainError::Config(format!(
+            "{}: stage-2 training needs the stage-1 PoseNet, which this checkpoint lacks",
+            cfg.stage1_checkpoint.display()
+        )));
+    }
+    let mpu = stage1.meta.preprocessing.metres_per_unit;
+    let data = data_config_for(&stage1.meta, &cfg.data);
+    let raw = KittiRaw::new(&cfg.data_dir);
+    let frames = frames_with_teachers(cfg)?;
+    let dataset = Arc::new(TrainDataset::new(raw.clone(), frames, data.clone())?);
+    let val = select_val_frames(cfg.val_split.as_deref(), &cfg.train_split, cfg.val_max_frames)?;
+    let sched = cfg.optim.schedule();
+    let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
+    if per_epoch == 0 {
+        return Err(TrainError::Config(format!(
+            "the training split has {} samples with a teacher, fewer than one batch of {}",
+            dataset.len(),
+            cfg.optim.batch_size
+        )));
+    }
+    let mut total_steps = per_epoch * sched.epochs;
+    if let Some(m) = cfg.optim.max_steps {
+        total_steps = total_steps.min(m);
+    }
+
+    tch::manual_seed(cfg.seed as i64);
+    let arch = Architecture {
+        refine: true,
+        ..s1_arch
+    };
+    let model = FusionModel::new(arch, device);
+    // A stage-1 folder that already has a RefineNet initialises it (as the reference loads an
+    // existing `refine2d_decoder.pth`).
+    copy_vars(&model, &stage1.model, &cfg.stage1_checkpoint, false)?;
+    drop(stage1.model);
+    let mut params = BTreeMap::new();
+    for (k, v) in model.vs.variables() {
+        if is_refine_var(&k) {
+            params.insert(k, v);
+        } else {
+            let _ = v.set_requires_grad(false);
+        }
+    }
+    let mut opt = Adam::new(params, sched.lr);
+    let mut state = RefineState {
+        step: 0,
+        epoch: 0,
+        batch_in_epoch: 0,
+        adam_steps: 0,
+        config: cfg.clone(),
+    };
+    let mut last_checkpoint = None;
+    if cfg.resume {
+        if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
+            let (loaded, _) = FusionModel::from_checkpoint(&dir, device)?;
+            copy_vars(&model, &loaded, &dir, true)?;
+            opt.load(&dir.join(OPTIMIZER_FILE))?;
+            let path = dir.join(STATE_FILE);
+            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+            let old: RefineState = serde_json::from_slice(&bytes)
+                .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+            opt.steps = old.adam_steps;
+            state.step = old.step;
+            state.epoch = old.epoch;
+            state.batch_in_epoch = old.batch_in_epoch;
+            tracing::info!(step = state.step, dir = %dir.display(), "resumed stage 2");
+            last_checkpoint = Some(dir);
+        }
+    }
+    let mut meta = CheckpointMeta::new(arch, data.input_hw, Stage::Stage2);
+    meta.preprocessing = stage1.meta.preprocessing.clone();
+    meta.provenance = Some(Provenance {
+        kind: "trained".into(),
+        sources: vec![
+            cfg.stage1_checkpoint.display().to_string(),
+            cfg.train_split.display().to_string(),
+        ],
+        note: Some(format!(
+            "fd-train stage 2 (RefineNet distilled from GDC in {}); RefineNet depth is metres, \
+             the stage-1 decoder's unit is {mpu} m",
+            cfg.teacher_dir.display()
+        )),
+    });
+
+    let mut log = LossLog::open(&cfg.out_dir, state.step);
+    let start_step = state.step;
+    let started = Instant::now();
+    let mut last_val = None;
+    let mut stopped = false;
+    let bs = cfg.optim.batch_size as f64;
+
+    'epochs: while state.step < total_steps && state.epoch < sched.epochs {
+        let lr = sched.lr_at(state.epoch);
+        opt.lr = lr;
+        let batches: Vec<Vec<usize>> =
+            epoch_batches(dataset.len(), cfg.optim.batch_size, cfg.seed, state.epoch)
+                .into_iter()
+                .skip(state.batch_in_epoch as usize)
+                .collect();
+        let loader = Stage2Loader::start(
+            dataset.clone(),
+            cfg.teacher_dir.clone(),
+            batches,
+            cfg.seed,
+            state.epoch,
+        )?;
+        for item in loader {
+            let (batch, teacher) = item?;
+            let batch = batch.to_device(device);
+            let teacher = teacher.to_device(device);
+            tch::manual_seed((cfg.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
+            let gated = state.step >= cfg.loss.distill_gate_warmup_steps;
+            let out = stage2_forward(
+                &model.nets,
+                &batch,
+                &teacher,
+                &cfg.loss,
+                cfg.grid,
+                mpu,
+                gated,
+            )?;
+            let loss = out.terms.total.double_value(&[]);
+            if !loss.is_finite() {
+                return Err(TrainError::NonFiniteLoss {
+                    step: state.step + 1,
+                    value: loss,
+                    last_checkpoint,
+                });
+            }
+            opt.zero_grad();
+            out.terms.total.backward();
+            opt.step();
+            state.step += 1;
+            state.batch_in_epoch += 1;
+            state.adam_steps = opt.steps;
+            let terms = out.terms.named();
+            drop(out);
+            log.push(state.step, state.epoch, lr, loss, &terms);
+
+            let epoch_done = state.batch_in_epoch >= per_epoch;
+            let finished = state.step >= total_steps;
+            if epoch_done {
+                state.epoch += 1;
+                state.batch_in_epoch = 0;
+            }
+            let mut val_report = None;
+            if !val.is_empty()
+                && ((cfg.val_every > 0 && state.step.is_multiple_of(cfg.val_every))
+                    || epoch_done
+                    || finished)
+            {
+                let summary = evaluate_refined(&model.nets, &raw, &val, &data, cfg.val_gt, device)?;
+                let line = serde_json::json!({"step": state.step, "val": summary});
+                append_line(&cfg.out_dir.join("val.jsonl"), &line.to_string())?;
+                val_report = Some(summary.clone());
+                last_val = Some(summary);
+            }
+            let mut ckpt = None;
+            if (cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every))
+                || epoch_done
+                || finished
+            {
+                log.write(&terms)?;
+                meta.step = state.step;
+                meta.epoch = state.epoch;
+                let json = serde_json::to_vec_pretty(&state)
+                    .map_err(|e| TrainError::Config(format!("stage-2 state: {e}")))?;
+                let dir = write_checkpoint(&cfg.out_dir, state.step, &model, &meta, &opt, &json)?;
+                ckpt = Some(dir.clone());
+                last_checkpoint = Some(dir);
+            }
+            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+            let done = (state.step - start_step) as f64;
+            let report = StepReport {
+                step: state.step,
+                total_steps,
+                epoch: state.epoch,
+                lr,
+                loss,
+                terms,
+                samples_per_s: done * bs / elapsed,
+                eta_s: elapsed / done * (total_steps - state.step) as f64,
+                val: val_report,
+                checkpoint: ckpt,
+            };
+            if progress(&report).is_break() {
+                stopped = true;
+                break 'epochs;
+            }
+            if finished {
+                break 'epochs;
+            }
+        }
+    }
+    if !stopped {
+        log.finish(&cfg.out_dir)?;
+    }
+    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+    Ok(TrainSummary {
+        steps: state.step,
+        steps_this_run: state.step - start_step,
+        last_checkpoint,
+        last_val,
+        samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
+        stopped_by_callback: stopped,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ratio_window_is_the_reference_one_at_192x640_and_scales() {
+        assert_eq!(ratio_window_for([192, 640]), RatioWindow::GARG_192X640);
+        let w = ratio_window_for([64, 192]);
+        assert_eq!(w.rows, (26, 63));
+        assert_eq!(w.cols, (6, 185));
+    }
+
+    #[test]
+    fn official_distillation_weight_and_mask() {
+        let cfg = RefineLossConfig::default();
+        let d = Tensor::full([1, 1, 2, 2], 10.0, (Kind::Float, Device::Cpu));
+        // Three pixels within the 2 m gate (one 1.5 m off), one outside it.
+        let g = Tensor::from_slice(&[10.0f32, 10.0, 11.5, 20.0]).view([1, 1, 2, 2]);
+        let (v, n) = lidar_si_loss(&d, &g, &cfg.distill_config(true));
+        assert_eq!(n, 3);
+        let e = [0.0f64, 0.0, (10.0f64 / 11.5).ln()];
+        let m = e.iter().sum::<f64>() / 3.0;
+        let m2 = e.iter().map(|x| x * x).sum::<f64>() / 3.0;
+        let want = 0.08 * (m2 - 0.3 * m * m).sqrt();
+        assert!((v.double_value(&[]) - want).abs() < 1e-6, "{v:?} vs {want}");
+        let (_, n_open) = lidar_si_loss(&d, &g, &cfg.distill_config(false));
+        assert_eq!(n_open, 4);
+    }
+
+    #[test]
+    fn config_json_round_trips_and_rejects_unknown_keys() {
+        let cfg = RefineRunConfig::default();
+        let j = serde_json::to_string(&cfg).unwrap();
+        assert_eq!(serde_json::from_str::<RefineRunConfig>(&j).unwrap(), cfg);
+        assert!(serde_json::from_str::<RefineRunConfig>(r#"{"teacher": "x"}"#).is_err());
+    }
+}
