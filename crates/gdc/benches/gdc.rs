@@ -2,15 +2,18 @@
 //! FusionDepth teacher settings. Compare with `shared/fixtures/gdc/timings.jsonl`
 //! (Python reference: 0.12–0.26 s at 192×640, 0.54–1.04 s at 352×1216, 0.6–1.3 s at native).
 //!
-//! Besides criterion's timings this prints, per resolution, the point counts, CG iterations and
-//! the median of each stage over a few runs.
+//! Besides criterion's timings this prints, per resolution: the point counts, CG iterations,
+//! ms/frame and FPS with the median of each stage over a few runs, for one frame at a time on
+//! one thread and on all threads, and for batch mode (`correct_stream`, 2 frames in flight),
+//! each with the load average at that moment (other load on a shared machine slows all of it).
 
 mod common;
 
 use common::{frame, BenchFrame};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use fd_gdc::{correct, correct_batch, GdcFrame, GdcParams, GdcTimings};
-use std::time::Duration;
+use fd_gdc::{correct, correct_stream, BatchOptions, GdcInput, GdcParams, GdcTimings};
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
 
 const RESOLUTIONS: [(usize, usize); 3] = [(192, 640), (352, 1216), (375, 1242)];
 
@@ -35,7 +38,7 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
         .build()
         .expect("pool");
     let runs: Vec<_> = pool.install(|| {
-        (0..7)
+        (0..5)
             .map(|_| {
                 let cpu0 = thread_cpu_time();
                 let out = correct(&f.pred, &f.lidar, &f.calib, params).expect("gdc");
@@ -58,8 +61,9 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
     };
     let o = &runs[0].0;
     eprintln!(
-        "[gdc {} {}, {threads} thread(s)] N_free {} N_anchor {} lidar px {} | CG {} iters (rel {:.2e}) | \
-         median wall ms: masks {:.2} knn {:.2} weights {:.2} assemble {:.2} cg {:.2} total {:.2}{cpu}",
+        "[gdc {} {}, single frame, {threads} thread(s)] N_free {} N_anchor {} lidar px {} | CG {} iters \
+         (rel {:.2e}) | {:.1} ms/frame = {:.1} FPS (median) | median wall ms: masks {:.2} knn {:.2} \
+         weights {:.2} assemble {:.2} cg {:.2} total {:.2}{cpu} | load {}",
         f.label,
         f.source,
         o.masks.free_count(),
@@ -67,12 +71,65 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
         f.lidar.count_valid(),
         o.cg.iterations,
         o.cg.relative_residual(),
+        stage(|t| t.total),
+        1e3 / stage(|t| t.total),
         stage(|t| t.masks),
         stage(|t| t.knn),
         stage(|t| t.weights),
         stage(|t| t.assemble),
         stage(|t| t.cg),
         stage(|t| t.total),
+        load_average(),
+    );
+}
+
+/// The load averages of the machine (1, 5, 15 min, from `/proc/loadavg`), to state with timings.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// Batch mode as a data-set run does it: `frames` copies of the frame through
+/// [`correct_stream`] with `in_flight` frames at once; prints ms/frame, FPS and the median
+/// stage times of the frames (each frame's own wall-clock stages, overlapping other frames).
+fn print_batch(f: &BenchFrame, params: &GdcParams, frames: usize, in_flight: usize) {
+    let input = GdcInput {
+        pred_depth_m: f.pred.clone(),
+        lidar_m: f.lidar.clone(),
+        calib: f.calib,
+        subsample_mask: None,
+    };
+    let mut timings = Vec::new();
+    let start = Instant::now();
+    let summary = correct_stream(
+        frames,
+        params,
+        &BatchOptions {
+            frames_in_flight: in_flight,
+        },
+        |_| Ok::<_, std::convert::Infallible>(input.clone()),
+        |_, result| {
+            timings.push(result.expect("gdc").timings);
+            ControlFlow::Continue(())
+        },
+    );
+    let per_frame = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    assert_eq!(summary.done, frames);
+    let stage = |get: fn(&GdcTimings) -> Duration| {
+        median(timings.iter().map(get).collect()).as_secs_f64() * 1e3
+    };
+    eprintln!(
+        "[gdc {} batch, {in_flight} in flight, {frames} frames, {} threads] {per_frame:.1} ms/frame = \
+         {:.1} FPS | median per-frame wall ms: knn {:.1} weights {:.1} cg {:.1} total {:.1} | load {}",
+        f.label,
+        rayon::current_num_threads(),
+        1e3 / per_frame,
+        stage(|t| t.knn),
+        stage(|t| t.weights),
+        stage(|t| t.cg),
+        stage(|t| t.total),
+        load_average(),
     );
 }
 
@@ -82,6 +139,7 @@ fn bench_gdc(c: &mut Criterion) {
     for f in &frames {
         print_stages(f, &params, 1);
         print_stages(f, &params, rayon::current_num_threads());
+        print_batch(f, &params, 8, 2);
     }
 
     let mut group = c.benchmark_group("gdc_frame");
@@ -96,25 +154,34 @@ fn bench_gdc(c: &mut Criterion) {
     }
     group.finish();
 
-    // Frame-level parallelism, as the batch subcommand runs it: 4 frames per call.
-    let mut group = c.benchmark_group("gdc_batch4");
+    // Batch mode, as a data-set run does it: 4 frames per call, 2 in flight.
+    let mut group = c.benchmark_group("gdc_stream4");
     group
         .sample_size(10)
         .measurement_time(Duration::from_secs(6));
     for f in &frames {
-        let batch: Vec<GdcFrame> = (0..4)
-            .map(|_| GdcFrame {
-                pred_depth_m: &f.pred,
-                lidar_m: &f.lidar,
-                calib: &f.calib,
-            })
-            .collect();
-        group.throughput(Throughput::Elements(batch.len() as u64));
-        group.bench_with_input(BenchmarkId::from_parameter(&f.label), &batch, |b, batch| {
+        let input = GdcInput {
+            pred_depth_m: f.pred.clone(),
+            lidar_m: f.lidar.clone(),
+            calib: f.calib,
+            subsample_mask: None,
+        };
+        group.throughput(Throughput::Elements(4));
+        group.bench_with_input(BenchmarkId::from_parameter(&f.label), &input, |b, input| {
             b.iter(|| {
-                for r in correct_batch(batch, &params) {
-                    r.expect("gdc");
-                }
+                let summary = correct_stream(
+                    4,
+                    &params,
+                    &BatchOptions {
+                        frames_in_flight: 2,
+                    },
+                    |_| Ok::<_, std::convert::Infallible>(input.clone()),
+                    |_, r| {
+                        r.expect("gdc");
+                        ControlFlow::Continue(())
+                    },
+                );
+                assert_eq!(summary.done, 4);
             })
         });
     }

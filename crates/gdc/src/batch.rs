@@ -14,7 +14,6 @@ use std::ops::ControlFlow;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
-use std::time::Duration;
 
 /// One frame's inputs, owned, as the loader of [`correct_stream`] returns them.
 #[derive(Debug, Clone)]
@@ -47,10 +46,11 @@ pub enum BatchFrameError<E> {
 /// How [`correct_stream`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct BatchOptions {
-    /// Frames corrected at the same time; 0 = one per thread of the current rayon pool. Each
-    /// frame's own parallel stages use idle threads, so 1 gives one frame at a time on every
-    /// core, and more frames in flight give better throughput on small machines at the cost of
-    /// memory (≈ 50 MB per 375×1242 frame).
+    /// Frames corrected at the same time; 0 = one per thread of the current rayon pool.
+    /// With 1, frames run one after the other on the calling thread, each using every thread
+    /// of the current pool. With more, each frame in flight has a worker thread of its own
+    /// (better throughput: no stage waits on another; ≈ 50 MB of memory per 375×1242 frame),
+    /// and the callback runs on the calling thread meanwhile.
     pub frames_in_flight: usize,
 }
 
@@ -105,116 +105,78 @@ where
         n => n,
     }
     .clamp(1, count.max(1));
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
     let mut summary = BatchSummary {
         total: count,
         ..BatchSummary::default()
     };
-    // Unbounded: a caller that is itself a pool thread may run frames while it polls, and
-    // must never block on its own channel. At most `in_flight` results wait here otherwise.
-    let (tx, rx) = mpsc::channel();
-    let worker = Worker {
-        count,
-        params,
-        load: &load,
-        next: &next,
-        stop: &stop,
+    let mut report = |index: usize, result: Result<GdcOutput, BatchFrameError<E>>| {
+        summary.done += 1;
+        summary.failed += usize::from(result.is_err());
+        let progress = BatchProgress {
+            index,
+            done: summary.done,
+            failed: summary.failed,
+            total: count,
+        };
+        let flow = on_frame(progress, result);
+        summary.stopped = flow.is_break();
+        flow
     };
-    let on_pool_thread = rayon::current_thread_index().is_some();
-    rayon::in_place_scope(|scope| {
-        for _ in 0..in_flight {
-            worker.spawn_next(scope, tx.clone());
+    if in_flight == 1 {
+        // One frame at a time, each on every thread of the current pool.
+        for index in 0..count {
+            if report(index, run_frame(index, params, &load)).is_break() {
+                break;
+            }
+        }
+        return summary;
+    }
+
+    // Several frames at a time, each on its own worker thread with a one-thread rayon pool:
+    // the frame's parallel stages then run in order on that thread (same results), and no
+    // frame can be delayed by another one's work stolen into its waits.
+    let pools: Vec<rayon::ThreadPool> = (0..in_flight)
+        .map_while(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
+        .collect();
+    if pools.is_empty() {
+        for index in 0..count {
+            if report(index, run_frame(index, params, &load)).is_break() {
+                break;
+            }
+        }
+        return summary;
+    }
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let (next, stop, load) = (&next, &stop, &load);
+    let (tx, rx) = mpsc::sync_channel(pools.len());
+    std::thread::scope(|threads| {
+        for pool in &pools {
+            let tx = tx.clone();
+            threads.spawn(move || loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let index = next.fetch_add(1, Ordering::Relaxed);
+                if index >= count {
+                    break;
+                }
+                let result = pool.install(|| run_frame(index, params, load));
+                if tx.send((index, result)).is_err() {
+                    break;
+                }
+            });
         }
         drop(tx);
-        loop {
-            let message = if on_pool_thread {
-                // Help the pool while waiting, or this thread's share of the work would idle.
-                match rx.try_recv() {
-                    Ok(m) => m,
-                    Err(mpsc::TryRecvError::Disconnected) => break,
-                    Err(mpsc::TryRecvError::Empty) => {
-                        if rayon::yield_now() != Some(rayon::Yield::Executed) {
-                            match rx.recv_timeout(Duration::from_millis(1)) {
-                                Ok(m) => m,
-                                Err(mpsc::RecvTimeoutError::Timeout) => continue,
-                                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-                            }
-                        } else {
-                            continue;
-                        }
-                    }
-                }
-            } else {
-                match rx.recv() {
-                    Ok(m) => m,
-                    Err(_) => break,
-                }
-            };
-            let (index, result) = message;
-            if summary.stopped {
-                continue;
-            }
-            summary.done += 1;
-            summary.failed += usize::from(result.is_err());
-            let progress = BatchProgress {
-                index,
-                done: summary.done,
-                failed: summary.failed,
-                total: count,
-            };
-            if on_frame(progress, result).is_break() {
-                summary.stopped = true;
+        for (index, result) in rx.iter() {
+            if report(index, result).is_break() {
+                // Frames in flight finish but are not reported.
                 stop.store(true, Ordering::Relaxed);
+                break;
             }
         }
     });
     summary
-}
-
-/// Message from a frame task: its index and result.
-type Finished<E> = (usize, Result<GdcOutput, BatchFrameError<E>>);
-
-/// What every frame task shares.
-struct Worker<'a, L> {
-    count: usize,
-    params: &'a GdcParams,
-    load: &'a L,
-    next: &'a AtomicUsize,
-    stop: &'a AtomicBool,
-}
-
-impl<L> Clone for Worker<'_, L> {
-    fn clone(&self) -> Self {
-        *self
-    }
-}
-
-impl<L> Copy for Worker<'_, L> {}
-
-impl<'a, L> Worker<'a, L> {
-    /// Spawns a task for the next frame, which spawns the one after when done: one frame per
-    /// task keeps the number in flight fixed and lets a polling caller return to its loop.
-    fn spawn_next<'s, E>(self, scope: &rayon::Scope<'s>, tx: mpsc::Sender<Finished<E>>)
-    where
-        'a: 's,
-        E: Send + 's,
-        L: Fn(usize) -> Result<GdcInput, E> + Sync,
-    {
-        if self.stop.load(Ordering::Relaxed) {
-            return;
-        }
-        let index = self.next.fetch_add(1, Ordering::Relaxed);
-        if index >= self.count {
-            return;
-        }
-        scope.spawn(move |scope| {
-            let result = run_frame(index, self.params, self.load);
-            if tx.send((index, result)).is_ok() {
-                self.spawn_next(scope, tx);
-            }
-        });
-    }
 }
 
 fn run_frame<E, L>(
