@@ -12,6 +12,7 @@ pub mod colormap;
 pub mod depth_io;
 pub mod error;
 pub mod image_io;
+pub mod object;
 pub mod oxts;
 pub mod pointcloud_io;
 pub mod raw;

@@ -1,0 +1,147 @@
+//! End-to-end latency per frame at 640×192 network input, stage by stage: read (PNG + .bin +
+//! calibration), preprocess (Lanczos3 resize, 4-beam sub-sampling, projection, PDR), network
+//! (random-init ResNet-18 FusionDepth DepthNet), upsample (cv2-bilinear disparity → metres at
+//! 1242×375), GDC, write (PNG16 + npy + magma PNG + PLY + velodyne .bin), and the whole chain
+//! with and without GDC. The frame is a synthetic KITTI-sized (1242×375) drive frame with a
+//! simulated HDL-64E scan.
+//!
+//! `cargo bench -p fd-infer --bench latency`; torch threads from `FD_BENCH_THREADS` (default 2),
+//! device from `FUSIONDEPTH_DEVICE` (default cpu).
+
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use fd_gdc::GdcParams;
+use fd_infer::{
+    BeamMode, FrameSource, FrameWriter, OutputOptions, Predictor, PredictorOptions, StageTimings,
+};
+use fd_kitti::{Camera, DriveId, FrameRef, KittiRaw};
+use fd_nn::checkpoint::Stage;
+use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
+use fd_synth::{generate_drive, SynthConfig};
+
+fn latency(c: &mut Criterion) {
+    let threads = std::env::var("FD_BENCH_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
+    tch::set_num_threads(threads);
+    let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cfg = SynthConfig {
+        frames: 8,
+        seed: 3,
+        ..SynthConfig::default()
+    };
+    let drive = generate_drive(&cfg, &tmp.path().join("kitti"), &|_, _| ()).expect("drive");
+    let arch = Architecture {
+        backbone: Backbone::ResNet18,
+        fusion: Fusion::Feature,
+        pose: false,
+        pose_pdr: false,
+        refine: false,
+    };
+    let ckpt = tmp.path().join("ckpt");
+    tch::manual_seed(0);
+    FusionModel::new(arch, tch::Device::Cpu)
+        .save_checkpoint(&ckpt, &CheckpointMeta::new(arch, [192, 640], Stage::Stage1))
+        .expect("checkpoint");
+    let opts = PredictorOptions {
+        device,
+        beams: BeamMode::Checkpoint,
+        ..PredictorOptions::default()
+    };
+    let pred = Predictor::load(&ckpt, opts.clone()).expect("predictor");
+    let pred_gdc = Predictor::load(
+        &ckpt,
+        PredictorOptions {
+            gdc: Some(GdcParams::fusiondepth_beams()),
+            ..opts
+        },
+    )
+    .expect("predictor");
+    let raw = KittiRaw::new(&drive.root);
+    let drive_id = DriveId::parse(&format!("{}/{}", drive.date, drive.drive)).expect("drive id");
+    let frame = FrameRef::new(drive_id, 4, Camera::Left);
+    let source = FrameSource::KittiRaw {
+        raw: raw.clone(),
+        frame,
+    };
+    let writer = FrameWriter::new(tmp.path().join("out"), OutputOptions::all());
+
+    let input = source.clone().load().expect("frame");
+    let prepared = pred.prepare(input.clone()).expect("prepare");
+    let (disp, mpu) = pred.network_disparity(&prepared).expect("network");
+    let base = pred.predict_prepared(prepared.clone()).expect("predict");
+
+    let mut g = c.benchmark_group("latency_640x192");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4));
+    g.bench_function("read", |b| b.iter(|| source.clone().load().expect("read")));
+    g.bench_function("preprocess", |b| {
+        b.iter(|| pred.prepare(input.clone()).expect("prepare"))
+    });
+    g.bench_function("network", |b| {
+        b.iter(|| pred.network_disparity(&prepared).expect("network"))
+    });
+    g.bench_function("upsample", |b| {
+        b.iter(|| {
+            pred.finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
+                .expect("finish")
+        })
+    });
+    g.bench_function("gdc", |b| {
+        b.iter(|| {
+            pred_gdc
+                .finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
+                .expect("gdc")
+        })
+    });
+    g.bench_function("write_all", |b| {
+        b.iter(|| {
+            let mut p = base.clone();
+            writer.write(&mut p).expect("write")
+        })
+    });
+    let mut sums = StageTimings::default();
+    let mut sums_gdc = StageTimings::default();
+    let (mut n, mut n_gdc) = (0u32, 0u32);
+    g.bench_function("end_to_end", |b| {
+        b.iter(|| {
+            let mut p = pred
+                .predict(source.clone().load().expect("read"))
+                .expect("predict");
+            writer.write(&mut p).expect("write");
+            sums.add(&p.timings);
+            n += 1;
+        })
+    });
+    g.bench_function("end_to_end_gdc", |b| {
+        b.iter(|| {
+            let mut p = pred_gdc
+                .predict(source.clone().load().expect("read"))
+                .expect("predict");
+            writer.write(&mut p).expect("write");
+            sums_gdc.add(&p.timings);
+            n_gdc += 1;
+        })
+    });
+    g.finish();
+    for (label, s, k) in [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)] {
+        let mean = s.div(k);
+        let stages: Vec<String> = mean
+            .stages()
+            .iter()
+            .map(|(name, d)| format!("{name} {:.1} ms", d.as_secs_f64() * 1e3))
+            .collect();
+        eprintln!(
+            "end-to-end ({label}, {k} runs, {threads} torch threads): total {:.1} ms = {}",
+            mean.total().as_secs_f64() * 1e3,
+            stages.join(", ")
+        );
+    }
+}
+
+criterion_group!(benches, latency);
+criterion_main!(benches);

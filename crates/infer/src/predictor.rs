@@ -1,0 +1,524 @@
+//! The model, loaded once, and one frame through it.
+//!
+//! Output convention (the evaluation's, `fd_metrics::eigen_metrics_from_disparity`): the scale-0
+//! disparity at network resolution is converted to the scaled disparity (`disp_to_depth` with
+//! 0.1 / 100), resized to the native image size with `cv2.resize`-exact bilinear sampling, and
+//! inverted; network depth units × metres-per-unit = metres of camera z. Depth is a property of
+//! the pixel's ray, not of the image size, so the native map needs no intrinsics rescaling; the
+//! metric scale, however, is what the network learnt for KITTI's normalised intrinsics
+//! (fx ≈ 0.58·W): for a camera whose fx/W differs much, use [`DepthScale::LidarMedian`] (or GDC),
+//! which rescales every frame to its own LiDAR.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use fd_gdc::{GdcCalib, GdcParams, GdcStatus};
+use fd_geom::{BeamSelection, DepthMap, ImageSize, PdrWindow, ProjectionOptions};
+use fd_kitti::RgbImage;
+use fd_metrics::resize_bilinear_cv2;
+use fd_nn::checkpoint::Stage;
+use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
+use fd_nn::layers::resize_bilinear;
+use fd_nn::nets::DepthInput;
+use fd_nn::refine::{refine_maps, RatioWindow};
+use fd_nn::{CheckpointMeta, Fusion, FusionModel, PerScale};
+use tch::{Device, Kind, Tensor};
+
+use crate::preprocess::GDC_LIDAR_PROJECTION;
+use crate::{
+    CameraCalib, FrameInput, InferError, PreparedFrame, PreprocessConfig, Preprocessor,
+    ResizeFilter, StageTimings,
+};
+
+/// Which LiDAR points feed the network.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum BeamMode {
+    /// The scan as given (a sensor that is already sparse).
+    #[default]
+    AsIs,
+    /// Sub-sampled with the checkpoint's training selection (e.g. 64 → 4 beams, as in training).
+    Checkpoint,
+    /// Sub-sampled with this selection.
+    Select(BeamSelection),
+}
+
+/// How network depth becomes metres.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DepthScale {
+    /// × the checkpoint's metres-per-unit (26 after the official stage 1; 1 for refined depth).
+    #[default]
+    Checkpoint,
+    /// × median(LiDAR) / median(prediction) over the frame's LiDAR pixels (1 mm … 80 m), as the
+    /// reference does before GDC.
+    LidarMedian,
+}
+
+/// Intrinsics the RefineNet's x, y, z maps are back-projected with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RefineIntrinsics {
+    /// KITTI's normalised K (0.58, 1.92, 0.5, 0.5), what the RefineNet was trained with.
+    #[default]
+    KittiNormalised,
+    /// The frame's own calibration, normalised by its image size.
+    Camera,
+}
+
+/// Inference settings; everything else comes from the checkpoint.
+#[derive(Debug, Clone)]
+pub struct PredictorOptions {
+    /// Where the network runs.
+    pub device: Device,
+    /// LiDAR sub-sampling.
+    pub beams: BeamMode,
+    /// RGB resize filter (the metadata does not record it; training's default is Lanczos3).
+    pub resize: ResizeFilter,
+    /// Override of the checkpoint's PDR window.
+    pub pdr_window: Option<PdrWindow>,
+    /// Metric scale.
+    pub scale: DepthScale,
+    /// GDC post-processing with these parameters.
+    pub gdc: Option<GdcParams>,
+    /// Depth kind / pixel convention of the native LiDAR map GDC and LiDAR scaling use.
+    pub gdc_lidar: ProjectionOptions,
+    /// Use the RefineNet of a stage-2 checkpoint (the refined depth).
+    pub refine: bool,
+    /// Intrinsics of the RefineNet input maps.
+    pub refine_intrinsics: RefineIntrinsics,
+    /// Check each image against the calibration's image size (principal point is always checked).
+    pub check_image_size: bool,
+}
+
+impl Default for PredictorOptions {
+    fn default() -> Self {
+        Self {
+            device: Device::Cpu,
+            beams: BeamMode::default(),
+            resize: ResizeFilter::default(),
+            pdr_window: None,
+            scale: DepthScale::default(),
+            gdc: None,
+            gdc_lidar: GDC_LIDAR_PROJECTION,
+            refine: true,
+            refine_intrinsics: RefineIntrinsics::default(),
+            check_image_size: true,
+        }
+    }
+}
+
+/// What GDC did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GdcSummary {
+    /// Whether the solve ran.
+    pub status: GdcStatus,
+    /// Anchor (LiDAR) pixels.
+    pub anchors: usize,
+    /// Corrected pixels.
+    pub free: usize,
+    /// CG iterations.
+    pub iterations: usize,
+}
+
+/// One frame's result.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// The frame's name.
+    pub name: String,
+    /// Metric depth (camera z, metres) at the native image size; GDC-corrected when enabled.
+    pub depth_m: DepthMap,
+    /// The depth before GDC, when GDC ran.
+    pub network_depth_m: Option<DepthMap>,
+    /// The scaled disparity at network resolution (1 / network depth units).
+    pub disparity_net: DepthMap,
+    /// Metres per network depth unit applied to this frame.
+    pub metres_per_unit: f64,
+    /// Whether the refined (stage-2) depth was used.
+    pub refined: bool,
+    /// The sparse LiDAR at native size that GDC / LiDAR scaling used (metres).
+    pub lidar_native_m: DepthMap,
+    /// Points of the (sub-sampled) scan fed to the network.
+    pub lidar_points: usize,
+    /// GDC result, when enabled.
+    pub gdc: Option<GdcSummary>,
+    /// The native image.
+    pub image: RgbImage,
+    /// The calibration.
+    pub calib: Arc<CameraCalib>,
+    /// Per-stage timings.
+    pub timings: StageTimings,
+}
+
+/// A loaded model with the preprocessing its checkpoint fixes.
+#[derive(Debug)]
+pub struct Predictor {
+    model: FusionModel,
+    meta: CheckpointMeta,
+    dir: PathBuf,
+    opts: PredictorOptions,
+    pre: Preprocessor,
+    use_refine: bool,
+}
+
+/// The reference's 192×640 Garg ratio window, scaled to other input sizes (exact at 192×640).
+fn ratio_window(input_hw: [usize; 2]) -> RatioWindow {
+    let [h, w] = input_hw.map(|d| d as i64);
+    let g = RatioWindow::GARG_192X640;
+    RatioWindow {
+        rows: (g.rows.0 * h / 192, g.rows.1 * h / 192),
+        cols: (g.cols.0 * w / 640, g.cols.1 * w / 640),
+    }
+}
+
+/// Inverse pixel intrinsics `[1,4,4]` per scale from normalised (fx/W, fy/H, cx/W, cy/H), with
+/// row 0 × W/2^s and row 1 × H/2^s as the training data does.
+fn inv_k_per_scale(normalised: [f64; 4], input_hw: [usize; 2], device: Device) -> PerScale<Tensor> {
+    std::array::from_fn(|s| {
+        let w = (input_hw[1] >> s) as f64;
+        let h = (input_hw[0] >> s) as f64;
+        let [fx, fy, cx, cy] = normalised;
+        let (fx, fy, cx, cy) = (fx * w, fy * h, cx * w, cy * h);
+        let inv = [
+            1. / fx,
+            0.,
+            -cx / fx,
+            0.,
+            0.,
+            1. / fy,
+            -cy / fy,
+            0.,
+            0.,
+            0.,
+            1.,
+            0.,
+            0.,
+            0.,
+            0.,
+            1.,
+        ]
+        .map(|v| v as f32);
+        Tensor::from_slice(&inv).view([1, 4, 4]).to_device(device)
+    })
+}
+
+fn to_depth_map(t: &Tensor) -> Result<DepthMap, InferError> {
+    let s = t.size();
+    let size = ImageSize::new(s[s.len() - 1] as usize, s[s.len() - 2] as usize);
+    let data: Vec<f32> =
+        Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))?;
+    DepthMap::from_vec(size, data).map_err(|e| InferError::Config(e.to_string()))
+}
+
+/// numpy's median (mean of the middle pair) of `v`, reordered in place.
+fn median(v: &mut [f32]) -> Option<f32> {
+    fd_metrics::Median::NumpyMean.of_mut(v)
+}
+
+impl Predictor {
+    /// Loads the checkpoint in `dir` (ours: `checkpoint.json` + `weights.safetensors`; or an
+    /// official `encoder.pth`/`depth.pth`/… folder) and fixes the preprocessing from its metadata.
+    pub fn load(dir: &Path, opts: PredictorOptions) -> Result<Self, InferError> {
+        let (model, meta) =
+            FusionModel::load_any(dir, opts.device).map_err(|source| InferError::Checkpoint {
+                dir: dir.to_owned(),
+                source: Box::new(source),
+            })?;
+        Self::from_model(model, meta, dir, opts)
+    }
+
+    /// Wraps already loaded networks and their metadata (`dir` only appears in messages).
+    pub fn from_model(
+        model: FusionModel,
+        meta: CheckpointMeta,
+        dir: &Path,
+        opts: PredictorOptions,
+    ) -> Result<Self, InferError> {
+        let unsupported = |reason: String| InferError::Unsupported {
+            dir: dir.to_owned(),
+            reason,
+        };
+        if meta.architecture != model.nets.arch {
+            return Err(unsupported(
+                "the metadata's architecture differs from the loaded networks".into(),
+            ));
+        }
+        let [h, w] = meta.input_hw;
+        let net_size = ImageSize::new(w, h);
+        let has_refine = model.nets.refine.is_some();
+        let use_refine = opts.refine && has_refine;
+        if use_refine && meta.architecture.fusion != Fusion::Feature {
+            return Err(unsupported(format!(
+                "its RefineNet needs the feature-fusion depth network, but the fusion is {:?}",
+                meta.architecture.fusion
+            )));
+        }
+        if meta.stage == Stage::Stage2 && !has_refine {
+            tracing::warn!(
+                "{}: stage-2 checkpoint without a RefineNet; using the stage-1 depth",
+                dir.display()
+            );
+        }
+        // Checkpoints written without an explicit window record the 192×640 default even when
+        // trained at another size, where the data pipeline used the generalised window.
+        let pdr_window = opts.pdr_window.unwrap_or_else(|| {
+            let recorded = meta.preprocessing.pdr_window;
+            if recorded == PdrWindow::OFFICIAL_192X640 && meta.input_hw != [192, 640] {
+                PdrWindow::official_for(net_size)
+            } else {
+                recorded
+            }
+        });
+        let beams = match &opts.beams {
+            BeamMode::AsIs => None,
+            BeamMode::Checkpoint => Some(meta.preprocessing.beams.clone()),
+            BeamMode::Select(s) => Some(s.clone()),
+        };
+        let pre = Preprocessor::new(PreprocessConfig {
+            input_hw: meta.input_hw,
+            resize: opts.resize,
+            beams,
+            lidar_alignment: meta.preprocessing.lidar_alignment,
+            pdr_mode: meta.preprocessing.pdr_mode,
+            pdr_window,
+            native_lidar: opts.gdc_lidar,
+        })?;
+        if let Some(p) = &opts.gdc {
+            p.validate()
+                .map_err(|e| InferError::Config(format!("GDC parameters: {e}")))?;
+        }
+        Ok(Self {
+            model,
+            meta,
+            dir: dir.to_owned(),
+            opts,
+            pre,
+            use_refine,
+        })
+    }
+
+    /// The checkpoint's metadata.
+    pub fn meta(&self) -> &CheckpointMeta {
+        &self.meta
+    }
+
+    /// The checkpoint folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The options in force.
+    pub fn options(&self) -> &PredictorOptions {
+        &self.opts
+    }
+
+    /// The preprocessing (shareable with loader threads).
+    pub fn preprocessor(&self) -> &Preprocessor {
+        &self.pre
+    }
+
+    /// Whether the refined depth is produced.
+    pub fn uses_refine(&self) -> bool {
+        self.use_refine
+    }
+
+    /// The networks.
+    pub fn model(&self) -> &FusionModel {
+        &self.model
+    }
+
+    /// Preprocesses a frame (CPU only; see [`Preprocessor::prepare`]).
+    pub fn prepare(&self, input: FrameInput) -> Result<PreparedFrame, InferError> {
+        let input = if self.opts.check_image_size {
+            input
+        } else {
+            let mut calib = (*input.calib).clone();
+            calib.image_size = None;
+            FrameInput {
+                calib: Arc::new(calib),
+                ..input
+            }
+        };
+        self.pre.prepare(input)
+    }
+
+    /// The scaled disparity at network resolution and the metres per unit it is in.
+    pub fn network_disparity(&self, p: &PreparedFrame) -> Result<(DepthMap, f64), InferError> {
+        let [h, w] = self.meta.input_hw.map(|d| d as i64);
+        let dev = self.opts.device;
+        let nets = &self.model.nets;
+        let net_err = |e| InferError::network(&p.name, e);
+        let (disp, mpu) = tch::no_grad(|| -> Result<(Tensor, f64), InferError> {
+            let color = Tensor::from_slice(&p.color_chw)
+                .view([1, 3, h, w])
+                .to_device(dev);
+            let pdr = Tensor::from_slice(&p.pdr).view([1, 2, h, w]).to_device(dev);
+            let lidar = Tensor::from_slice(&p.lidar_div100)
+                .view([1, 1, h, w])
+                .to_device(dev);
+            if self.use_refine {
+                let refine = nets.refine.as_ref().ok_or_else(|| {
+                    InferError::network(
+                        &p.name,
+                        fd_nn::NnError::InvalidInput("no RefineNet".into()),
+                    )
+                })?;
+                // The reference refiner: initial depth from image features only, refine maps,
+                // refine decoder on the fused features (cf. `FusionNets::refine_t`, whose
+                // ratio window is fixed to 192×640).
+                let fwd = nets
+                    .depth
+                    .forward_t(
+                        &DepthInput {
+                            color: &color,
+                            pdr: Some(&pdr),
+                            lidar_div100: None,
+                        },
+                        false,
+                    )
+                    .map_err(net_err)?;
+                let initial = nets.depth.decode_image_only(&fwd.image);
+                let normalised = match self.opts.refine_intrinsics {
+                    RefineIntrinsics::KittiNormalised => [0.58, 1.92, 0.5, 0.5],
+                    RefineIntrinsics::Camera => {
+                        let [fx, fy, cx, cy] = p.calib.intrinsics_px();
+                        let (nw, nh) = (p.native_size.width as f64, p.native_size.height as f64);
+                        [fx / nw, fy / nh, cx / nw, cy / nh]
+                    }
+                };
+                let inv_k = inv_k_per_scale(normalised, self.meta.input_hw, dev);
+                let maps = refine_maps(
+                    &initial.disp[0],
+                    &lidar,
+                    &pdr,
+                    &inv_k,
+                    ratio_window(self.meta.input_hw),
+                )
+                .map_err(net_err)?;
+                let pdr_features = fwd.pdr.as_ref().ok_or_else(|| {
+                    InferError::network(
+                        &p.name,
+                        fd_nn::NnError::InvalidInput("missing PDR features".into()),
+                    )
+                })?;
+                let fused = fwd.image.fused_sum(pdr_features);
+                let out = refine.forward(&fused, &maps.maps);
+                // The refined depth is trained to be metric (GDC distillation, no ×26).
+                Ok((out.disp[0].shallow_clone(), 1.0))
+            } else {
+                let fwd = nets
+                    .depth
+                    .forward_t(
+                        &DepthInput {
+                            color: &color,
+                            pdr: Some(&pdr),
+                            lidar_div100: Some(&lidar),
+                        },
+                        false,
+                    )
+                    .map_err(net_err)?;
+                Ok((
+                    fwd.out.disp[0].shallow_clone(),
+                    self.meta.preprocessing.metres_per_unit,
+                ))
+            }
+        })?;
+        let scaled =
+            tch::no_grad(|| disp_to_depth(&resize_bilinear(&disp, h, w), MIN_DEPTH, MAX_DEPTH).0);
+        Ok((to_depth_map(&scaled)?, mpu))
+    }
+
+    /// Upsampling, metric scaling and GDC for a frame whose disparity is known.
+    pub fn finish(
+        &self,
+        p: PreparedFrame,
+        disparity_net: DepthMap,
+        metres_per_unit: f64,
+        mut timings: StageTimings,
+    ) -> Result<Prediction, InferError> {
+        let t = Instant::now();
+        let disp =
+            resize_bilinear_cv2(&disparity_net, p.native_size).map_err(|e| InferError::Frame {
+                frame: p.name.clone(),
+                reason: e.to_string(),
+            })?;
+        let mut depth_units = disp;
+        for v in depth_units.as_mut_slice() {
+            *v = 1.0 / *v;
+        }
+        let scale = match self.opts.scale {
+            DepthScale::Checkpoint => metres_per_unit,
+            DepthScale::LidarMedian => {
+                let (mut lidar, mut pred): (Vec<f32>, Vec<f32>) = p
+                    .lidar_native_m
+                    .as_slice()
+                    .iter()
+                    .zip(depth_units.as_slice())
+                    .filter(|(&l, &d)| l > 1e-3 && l < 80.0 && d > 0.0 && d.is_finite())
+                    .map(|(&l, &d)| (l, d))
+                    .unzip();
+                match (median(&mut lidar), median(&mut pred)) {
+                    (Some(l), Some(d)) if d > 0.0 => f64::from(l) / f64::from(d),
+                    _ => {
+                        return Err(InferError::EmptyScan {
+                            scan: p.name.clone(),
+                            reason: "no LiDAR pixel between 1 mm and 80 m to scale the depth with"
+                                .into(),
+                        })
+                    }
+                }
+            }
+        };
+        let depth_m = depth_units.scaled(scale as f32);
+        timings.upsample = t.elapsed();
+
+        let (depth_m, network_depth_m, gdc) = match &self.opts.gdc {
+            None => (depth_m, None, None),
+            Some(params) => {
+                let t = Instant::now();
+                let gdc_err = |source| InferError::Gdc {
+                    frame: p.name.clone(),
+                    source,
+                };
+                let calib = GdcCalib::from_matrix(&p.calib.p_rect).map_err(gdc_err)?;
+                let out = fd_gdc::correct(&depth_m, &p.lidar_native_m, &calib, params)
+                    .map_err(gdc_err)?;
+                timings.gdc = t.elapsed();
+                let summary = GdcSummary {
+                    status: out.status,
+                    anchors: out.masks.anchor_count(),
+                    free: out.masks.free_count(),
+                    iterations: out.cg.iterations,
+                };
+                (out.depth_m, Some(depth_m), Some(summary))
+            }
+        };
+        Ok(Prediction {
+            name: p.name,
+            depth_m,
+            network_depth_m,
+            disparity_net,
+            metres_per_unit: scale,
+            refined: self.use_refine,
+            lidar_native_m: p.lidar_native_m,
+            lidar_points: p.lidar_points,
+            gdc,
+            image: p.image,
+            calib: p.calib,
+            timings,
+        })
+    }
+
+    /// Network, upsampling and GDC for a prepared frame.
+    pub fn predict_prepared(&self, p: PreparedFrame) -> Result<Prediction, InferError> {
+        let mut timings = p.timings;
+        let t = Instant::now();
+        let (disp, mpu) = self.network_disparity(&p)?;
+        timings.network = t.elapsed();
+        self.finish(p, disp, mpu, timings)
+    }
+
+    /// The whole frame: preprocessing, network, upsampling, GDC.
+    pub fn predict(&self, input: FrameInput) -> Result<Prediction, InferError> {
+        let p = self.prepare(input)?;
+        self.predict_prepared(p)
+    }
+}

@@ -1,0 +1,301 @@
+//! Turning one camera frame + LiDAR scan into network inputs, exactly as training and the
+//! evaluation do (`fd_train::eval::load_eval_frame`): the RGB stretched to the network size
+//! (Lanczos3 by default), the scan optionally sub-sampled to the checkpoint's beams, the LiDAR
+//! map at network resolution with the checkpoint's alignment (camera-z depth, devkit pixels), the
+//! PDR from it; plus the native-resolution sparse LiDAR (camera z, pixel-centred, so it is
+//! geometrically consistent with the output depth) for GDC and LiDAR scaling.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use fd_geom::{
+    lidar_map, project_velodyne, BeamSampler, BeamSelection, DepthKind, DepthMap, ImageSize,
+    LidarAlignment, LidarMapOptions, PdrBuilder, PdrMode, PdrWindow, PixelConvention, PointCloud,
+    ProjectionOptions,
+};
+use fd_kitti::image_io::rgb_size;
+use fd_kitti::RgbImage;
+use image::imageops::FilterType;
+use serde::{Deserialize, Serialize};
+
+use crate::{CameraCalib, InferError, StageTimings};
+
+/// Resampling filter for the RGB (must match training; the metadata does not record it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResizeFilter {
+    /// Lanczos, support 3 (PIL `ANTIALIAS`; fd-train's default).
+    #[default]
+    Lanczos3,
+    /// Bilinear (triangle), for models trained with it.
+    Triangle,
+}
+
+impl ResizeFilter {
+    fn filter(self) -> FilterType {
+        match self {
+            ResizeFilter::Lanczos3 => FilterType::Lanczos3,
+            ResizeFilter::Triangle => FilterType::Triangle,
+        }
+    }
+}
+
+/// Everything that fixes the network inputs of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreprocessConfig {
+    /// Network input `[height, width]`.
+    pub input_hw: [usize; 2],
+    /// RGB resampling filter.
+    pub resize: ResizeFilter,
+    /// Points kept from the scan (`None` = the scan as given, for sensors that are already sparse).
+    pub beams: Option<BeamSelection>,
+    /// LiDAR-to-network-image placement.
+    pub lidar_alignment: LidarAlignment,
+    /// PDR neighbourhood.
+    pub pdr_mode: PdrMode,
+    /// PDR centre window.
+    pub pdr_window: PdrWindow,
+    /// Depth and pixel convention of the native-resolution LiDAR map given to GDC.
+    pub native_lidar: ProjectionOptions,
+}
+
+/// One frame as it comes in: native RGB, scan (velodyne frame), calibration.
+#[derive(Debug, Clone)]
+pub struct FrameInput {
+    /// Name used in messages and output file names.
+    pub name: String,
+    /// The camera image at its native size.
+    pub image: RgbImage,
+    /// The LiDAR scan in the velodyne frame (any number of beams).
+    pub cloud: PointCloud,
+    /// The camera's calibration.
+    pub calib: Arc<CameraCalib>,
+    /// Where the image came from (messages), when it was read from a file.
+    pub image_path: Option<PathBuf>,
+    /// Where the scan came from (messages), when it was read from a file.
+    pub scan_path: Option<PathBuf>,
+    /// Time spent reading it (0 for in-memory frames).
+    pub read_time: Duration,
+}
+
+impl FrameInput {
+    /// An in-memory frame.
+    pub fn new(
+        name: impl Into<String>,
+        image: RgbImage,
+        cloud: PointCloud,
+        calib: Arc<CameraCalib>,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            image,
+            cloud,
+            calib,
+            image_path: None,
+            scan_path: None,
+            read_time: Duration::ZERO,
+        }
+    }
+
+    fn image_label(&self) -> String {
+        self.image_path.as_ref().map_or_else(
+            || format!("{} (image)", self.name),
+            |p| p.display().to_string(),
+        )
+    }
+
+    fn scan_label(&self) -> String {
+        self.scan_path.as_ref().map_or_else(
+            || format!("{} (LiDAR scan)", self.name),
+            |p| p.display().to_string(),
+        )
+    }
+}
+
+/// A frame ready for the network (CPU planes; the tensors are made where the network runs).
+#[derive(Debug, Clone)]
+pub struct PreparedFrame {
+    /// The frame's name.
+    pub name: String,
+    /// The native image (kept to colour point clouds).
+    pub image: RgbImage,
+    /// Its size.
+    pub native_size: ImageSize,
+    /// The calibration.
+    pub calib: Arc<CameraCalib>,
+    /// RGB at network size, CHW in [0, 1].
+    pub color_chw: Vec<f32>,
+    /// PDR (depth/100, confidence), 2×H×W.
+    pub pdr: Vec<f32>,
+    /// Sparse LiDAR at network size, metres/100, H×W.
+    pub lidar_div100: Vec<f32>,
+    /// Sparse LiDAR at native size, metres ([`PreprocessConfig::native_lidar`]).
+    pub lidar_native_m: DepthMap,
+    /// Points of the (sub-sampled) scan.
+    pub lidar_points: usize,
+    /// LiDAR pixels in the network-size map.
+    pub lidar_pixels_net: usize,
+    /// Timings so far (read, resize, sparsify, project, PDR).
+    pub timings: StageTimings,
+}
+
+/// Builds [`PreparedFrame`]s; cheap to share between threads.
+#[derive(Debug, Clone)]
+pub struct Preprocessor {
+    cfg: PreprocessConfig,
+    sampler: Option<BeamSampler>,
+}
+
+impl Preprocessor {
+    /// Checks `cfg` and builds the sampler.
+    pub fn new(cfg: PreprocessConfig) -> Result<Self, InferError> {
+        let [h, w] = cfg.input_hw;
+        if h == 0 || w == 0 || h % 32 != 0 || w % 32 != 0 {
+            return Err(InferError::Config(format!(
+                "network input {h}x{w} (HxW) must be positive multiples of 32"
+            )));
+        }
+        // Validates the PDR settings once, so per-frame builds cannot fail.
+        PdrBuilder::new(cfg.pdr_mode, cfg.pdr_window)
+            .map_err(|e| InferError::Config(e.to_string()))?;
+        let sampler = cfg
+            .beams
+            .clone()
+            .map(BeamSampler::new)
+            .transpose()
+            .map_err(|e| InferError::Config(e.to_string()))?;
+        Ok(Self { cfg, sampler })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &PreprocessConfig {
+        &self.cfg
+    }
+
+    /// The network size (W×H).
+    pub fn net_size(&self) -> ImageSize {
+        ImageSize::new(self.cfg.input_hw[1], self.cfg.input_hw[0])
+    }
+
+    /// The RGB at network size as CHW floats in [0, 1] (`ToTensor` of the resized image).
+    pub fn color_planes(&self, image: &RgbImage) -> Vec<f32> {
+        let [h, w] = self.cfg.input_hw;
+        let small = image::imageops::resize(image, w as u32, h as u32, self.cfg.resize.filter());
+        let n = h * w;
+        let mut chw = vec![0f32; 3 * n];
+        for (i, p) in small.pixels().enumerate() {
+            for c in 0..3 {
+                chw[c * n + i] = f32::from(p[c]) / 255.0;
+            }
+        }
+        chw
+    }
+
+    /// Prepares `input`: checks it against its calibration, resizes, sub-samples, projects,
+    /// builds the PDR.
+    pub fn prepare(&self, input: FrameInput) -> Result<PreparedFrame, InferError> {
+        let name = input.name.clone();
+        let mut timings = StageTimings {
+            read: input.read_time,
+            ..StageTimings::default()
+        };
+        let native_size = rgb_size(&input.image);
+        input.calib.check_image(native_size, &input.image_label())?;
+        if input.cloud.is_empty() {
+            return Err(InferError::EmptyScan {
+                scan: input.scan_label(),
+                reason: "the scan has no points".into(),
+            });
+        }
+
+        let t = Instant::now();
+        let color_chw = self.color_planes(&input.image);
+        timings.resize = t.elapsed();
+
+        let t = Instant::now();
+        let sampled;
+        let cloud = match &self.sampler {
+            Some(s) => {
+                sampled = s.sample(&input.cloud);
+                &sampled
+            }
+            None => &input.cloud,
+        };
+        timings.sparsify = t.elapsed();
+        if cloud.is_empty() {
+            return Err(InferError::EmptyScan {
+                scan: input.scan_label(),
+                reason: format!(
+                    "none of the {} points falls on the selected beams {:?}",
+                    input.cloud.len(),
+                    self.cfg.beams
+                ),
+            });
+        }
+
+        let t = Instant::now();
+        let net_size = self.net_size();
+        let opts = LidarMapOptions {
+            net_size,
+            alignment: self.cfg.lidar_alignment,
+            ..LidarMapOptions::default()
+        };
+        let map = lidar_map(
+            cloud,
+            &input.calib.image_from_velo,
+            native_size,
+            &opts,
+            false,
+        )
+        .map_err(|e| InferError::geom(&name, e))?;
+        if map.is_empty() {
+            return Err(InferError::EmptyScan {
+                scan: input.scan_label(),
+                reason: format!(
+                    "none of the {} points projects into the {native_size} image (wrong calibration or extrinsic?)",
+                    cloud.len()
+                ),
+            });
+        }
+        let lidar_native_m = project_velodyne(
+            cloud,
+            &input.calib.image_from_velo,
+            native_size,
+            &self.cfg.native_lidar,
+        )
+        .to_depth_map();
+        let div100 = map.to_depth_map_div100();
+        timings.project = t.elapsed();
+
+        let t = Instant::now();
+        let mut builder = PdrBuilder::new(self.cfg.pdr_mode, self.cfg.pdr_window)
+            .map_err(|e| InferError::Config(e.to_string()))?;
+        let pdr = builder.build(&div100);
+        let mut pdr_planes = pdr.depth_div100.into_vec();
+        pdr_planes.extend_from_slice(pdr.confidence.as_slice());
+        timings.pdr = t.elapsed();
+
+        Ok(PreparedFrame {
+            name,
+            native_size,
+            image: input.image,
+            calib: input.calib,
+            color_chw,
+            pdr: pdr_planes,
+            lidar_div100: div100.into_vec(),
+            lidar_native_m,
+            lidar_points: cloud.len(),
+            lidar_pixels_net: map.len(),
+            timings,
+        })
+    }
+}
+
+/// The native-LiDAR convention used for GDC by default: camera-z depth, pixel (r, c) centred
+/// on (u, v) = (c, r), which is how GDC lifts pixels (the reference's GDC targets used
+/// velodyne-x depth and devkit pixels instead, a ≈0.27 m / one-pixel offset).
+pub const GDC_LIDAR_PROJECTION: ProjectionOptions = ProjectionOptions {
+    depth: DepthKind::CameraZ,
+    pixel: PixelConvention::Centered,
+};
