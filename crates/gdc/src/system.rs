@@ -145,8 +145,69 @@ impl<'a> NormalEquations<'a> {
     fn rows_pass(&self, rows: Range<usize>, p: &[f64], t: &mut [f64], scatter: &mut [f64]) {
         // The common k gets a fully unrolled body.
         match self.k {
+            #[cfg(target_arch = "x86_64")]
+            10 if std::is_x86_feature_detected!("avx2") => {
+                assert!(p.len() >= self.n_points() && scatter.len() >= self.n_points());
+                // SAFETY: the CPU has AVX2; indices are below n_points (checked in `new`,
+                // and below 2³¹ by the size limit of `validate`), and p and scatter hold
+                // n_points entries (asserted above).
+                unsafe { self.rows_pass_avx2(rows, p, t, scatter) }
+            }
             10 => self.rows_pass_k::<10>(rows, p, t, scatter),
             k => self.rows_pass_dyn(k, rows, p, t, scatter),
+        }
+    }
+
+    /// [`Self::rows_pass_k`] for k = 10 with 4-wide gathers and products. The sums keep the
+    /// order of [`sum_over`] (lane l accumulates terms l, l + 4, l + 8), so results are the
+    /// same bit for bit.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2; every neighbour index must be below 2³¹ and below the
+    /// lengths of `p` and `scatter`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn rows_pass_avx2(
+        &self,
+        rows: Range<usize>,
+        p: &[f64],
+        t: &mut [f64],
+        scatter: &mut [f64],
+    ) {
+        use std::arch::x86_64::*;
+        const K: usize = 10;
+        let n_free = self.n_free;
+        let neighbors = &self.neighbors[rows.start * K..rows.end * K];
+        let weights = &self.weights[rows.start * K..rows.end * K];
+        let (pp, sp) = (p.as_ptr(), scatter.as_mut_ptr());
+        for (((i, ti), nb), w) in rows
+            .zip(t.iter_mut())
+            .zip(neighbors.chunks_exact(K))
+            .zip(weights.chunks_exact(K))
+        {
+            let idx_lo = _mm_loadu_si128(nb.as_ptr().cast());
+            let idx_hi = _mm_loadu_si128(nb.as_ptr().add(4).cast());
+            let w_lo = _mm256_loadu_pd(w.as_ptr());
+            let w_hi = _mm256_loadu_pd(w.as_ptr().add(4));
+            let t_lo = _mm256_mul_pd(w_lo, _mm256_i32gather_pd::<8>(pp, idx_lo));
+            let t_hi = _mm256_mul_pd(w_hi, _mm256_i32gather_pd::<8>(pp, idx_hi));
+            let t8 = w[8] * *pp.add(nb[8] as usize);
+            let t9 = w[9] * *pp.add(nb[9] as usize);
+            let lanes = _mm256_add_pd(_mm256_add_pd(t_lo, t_hi), _mm256_set_pd(0.0, 0.0, t9, t8));
+            let mut acc = [0.0f64; 4];
+            _mm256_storeu_pd(acc.as_mut_ptr(), lanes);
+            let acc = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+            let value = if i < n_free { p[i] - acc } else { -acc };
+            *ti = value;
+            let v = _mm256_set1_pd(value);
+            let mut wv = [0.0f64; 8];
+            _mm256_storeu_pd(wv.as_mut_ptr(), _mm256_mul_pd(w_lo, v));
+            _mm256_storeu_pd(wv.as_mut_ptr().add(4), _mm256_mul_pd(w_hi, v));
+            for (&j, &c) in nb[..8].iter().zip(&wv) {
+                *sp.add(j as usize) += c;
+            }
+            *sp.add(nb[8] as usize) += w[8] * value;
+            *sp.add(nb[9] as usize) += w[9] * value;
         }
     }
 
@@ -253,5 +314,64 @@ impl<'a> NormalEquations<'a> {
                 *part = dot_seq(pc, qc);
             });
         partials.iter().sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random 10-neighbour graph over `n` points with rough weights and directions.
+    fn random_system(n: usize, n_free: usize) -> (Vec<u32>, Vec<f64>, Vec<f64>) {
+        let mut s = 99u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut neighbors = Vec::new();
+        for i in 0..n {
+            let mut row: Vec<u32> = Vec::new();
+            while row.len() < 10 {
+                let j = ((i as f64 + (rnd() - 0.5) * 60.0).clamp(0.0, (n - 1) as f64)) as u32;
+                if j as usize != i && !row.contains(&j) {
+                    row.push(j);
+                }
+            }
+            neighbors.extend(row);
+        }
+        let weights = (0..n * 10).map(|_| rnd() * 0.4 - 0.1).collect();
+        let p = (0..n)
+            .map(|i| if i < n_free { rnd() * 10.0 - 5.0 } else { 0.0 })
+            .collect();
+        (neighbors, weights, p)
+    }
+
+    #[test]
+    fn every_rows_pass_gives_the_same_bits() {
+        let (n, n_free) = (500, 450);
+        let (neighbors, weights, p) = random_system(n, n_free);
+        let anchors = vec![0.0; n - n_free];
+        let sys = NormalEquations::new(n_free, &neighbors, &weights, 10, &anchors);
+        let run = |pass: &dyn Fn(&mut [f64], &mut [f64])| {
+            let (mut t, mut scatter) = (vec![0.0; n], vec![0.0; n]);
+            pass(&mut t, &mut scatter);
+            (t, scatter)
+        };
+        let bits = |v: &(Vec<f64>, Vec<f64>)| -> Vec<u64> {
+            v.0.iter().chain(&v.1).map(|x| x.to_bits()).collect()
+        };
+        let unrolled = run(&|t, s| sys.rows_pass_k::<10>(0..n, &p, t, s));
+        let generic = run(&|t, s| sys.rows_pass_dyn(10, 0..n, &p, t, s));
+        assert_eq!(bits(&unrolled), bits(&generic));
+        let dispatched = run(&|t, s| sys.rows_pass(0..n, &p, t, s));
+        assert_eq!(bits(&unrolled), bits(&dispatched));
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present; indices are below n = p.len() = scatter.len().
+            let simd = run(&|t, s| unsafe { sys.rows_pass_avx2(0..n, &p, t, s) });
+            assert_eq!(bits(&unrolled), bits(&simd));
+        }
     }
 }
