@@ -204,6 +204,26 @@ pub fn evaluate(
     metres_per_unit: f64,
     device: Device,
 ) -> Result<EvalSummary, TrainError> {
+    evaluate_with(
+        &|frame| predict_disparity(nets, frame, device),
+        raw,
+        frames,
+        data,
+        gt,
+        metres_per_unit,
+    )
+}
+
+/// [`evaluate`] with any predictor of the scaled disparity (1/depth in the predictor's units,
+/// network resolution), e.g. a stage-2 RefineNet.
+pub fn evaluate_with(
+    predict: &dyn Fn(&EvalFrame) -> Result<DepthMap, TrainError>,
+    raw: &KittiRaw,
+    frames: &[FrameRef],
+    data: &DataConfig,
+    gt: GtSource,
+    metres_per_unit: f64,
+) -> Result<EvalSummary, TrainError> {
     let sampler = BeamSampler::new(data.beams.clone())?;
     let protocols = [
         (Protocol::MedianGt, Scaling::MedianGt),
@@ -216,7 +236,7 @@ pub fn evaluate(
         .collect();
     for f in frames {
         let frame = load_eval_frame(raw, f, data, &sampler)?;
-        let disp = predict_disparity(nets, &frame, device)?;
+        let disp = predict(&frame)?;
         let gt_m = read_gt(raw, f, gt, frame.native_size)?;
         let id = format!("{} {} {:?}", f.drive.folder(), f.frame, f.camera);
         for ((_, scaling), acc) in protocols.iter().zip(accs.iter_mut()) {

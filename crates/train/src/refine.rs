@@ -44,7 +44,9 @@ use crate::adam::Adam;
 use crate::batch::TrainBatch;
 use crate::data::{collate, epoch_batches, intrinsics_at, DataConfig, TrainDataset, TrainSample};
 use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
-use crate::losses::{lidar_si_loss, stage1_losses, CommonInputs, LidarLoss, LossConfig, LossTerms, ScaleInputs};
+use crate::losses::{
+    lidar_si_loss, stage1_losses, CommonInputs, LidarLoss, LossConfig, LossTerms, ScaleInputs,
+};
 use crate::teacher::{data_config_for, teacher_path, Stage1Model};
 use crate::trainer::{
     append_line, latest_checkpoint, select_val_frames, write_checkpoint, LossLog, OptimConfig,
@@ -64,7 +66,11 @@ pub enum PoseTranslation {
     AsPredicted,
 }
 
-/// Stage-2 loss settings; `Default` is the official refiner's loss.
+/// Stage-2 loss settings. `Default` has the official terms and weights but starts the fresh
+/// RefineNet at 10 m and applies the 2 m gate only after 1000 steps: from the official start
+/// (≈ 0.2 m everywhere, gate from step 0) no pixel passes the gate, so the distillation term is
+/// empty (measured on a synthetic drive: 0 pixels in 40 steps, depth unchanged).
+/// [`RefineLossConfig::official`] is the reference's exact setup.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RefineLossConfig {
@@ -83,6 +89,10 @@ pub struct RefineLossConfig {
     pub distill_range_m: [f64; 2],
     /// Pose translation scale for the warp.
     pub pose_translation: PoseTranslation,
+    /// Start a fresh RefineNet at this depth (metres) everywhere by setting its four
+    /// disparity-head biases; None = PyTorch's default init (sigmoid ≈ 0.5, ≈ 0.2 m), the
+    /// official one. Either way the weights are ordinary RefineNet weights.
+    pub init_depth_m: Option<f64>,
 }
 
 impl Default for RefineLossConfig {
@@ -94,15 +104,26 @@ impl Default for RefineLossConfig {
             },
             distill_weight: 0.08,
             distill_gate_m: 2.0,
-            distill_gate_warmup_steps: 0,
+            distill_gate_warmup_steps: 1000,
             distill_variance_focus: 0.3,
             distill_range_m: [1e-3, 80.0],
             pose_translation: PoseTranslation::default(),
+            init_depth_m: Some(10.0),
         }
     }
 }
 
 impl RefineLossConfig {
+    /// The official refiner: default init, gate from the first step, poses as predicted.
+    pub fn official() -> Self {
+        Self {
+            distill_gate_warmup_steps: 0,
+            pose_translation: PoseTranslation::AsPredicted,
+            init_depth_m: None,
+            ..Self::default()
+        }
+    }
+
     /// The distillation term as a [`lidar_si_loss`] configuration; `gated` selects the gate.
     fn distill_config(&self, gated: bool) -> LossConfig {
         LossConfig {
@@ -304,7 +325,11 @@ pub struct Stage2Output {
 }
 
 /// Frozen stage-1 poses (eval mode, no autograd), translations scaled by `scale`.
-fn frozen_poses(nets: &FusionNets, batch: &TrainBatch, scale: f64) -> Result<SourcePoses, TrainError> {
+fn frozen_poses(
+    nets: &FusionNets,
+    batch: &TrainBatch,
+    scale: f64,
+) -> Result<SourcePoses, TrainError> {
     let pose = nets
         .pose
         .as_ref()
@@ -392,7 +417,8 @@ pub fn stage2_forward(
         ..loss.photometric.clone()
     };
     let (photometric, _) = stage1_losses(&common, &scales, &photo_cfg);
-    let (distill, distill_valid) = lidar_si_loss(&depth_m[0], teacher_m, &loss.distill_config(gated));
+    let (distill, distill_valid) =
+        lidar_si_loss(&depth_m[0], teacher_m, &loss.distill_config(gated));
     let total = &photometric.total + &distill;
     Ok(Stage2Output {
         refined,
@@ -502,7 +528,12 @@ fn is_refine_var(name: &str) -> bool {
     name.starts_with("refine2d_decoder.")
 }
 
-fn copy_vars(dst: &FusionModel, src: &FusionModel, what: &Path, all: bool) -> Result<(), TrainError> {
+fn copy_vars(
+    dst: &FusionModel,
+    src: &FusionModel,
+    what: &Path,
+    all: bool,
+) -> Result<(), TrainError> {
     let from = src.vs.variables();
     tch::no_grad(|| -> Result<(), TrainError> {
         for (k, mut v) in dst.vs.variables() {
@@ -515,6 +546,63 @@ fn copy_vars(dst: &FusionModel, src: &FusionModel, what: &Path, all: bool) -> Re
                 }
                 None => {}
             }
+        }
+        Ok(())
+    })
+}
+
+/// The stage-2 networks before training: the stage-1 architecture plus a RefineNet initialised
+/// from `seed` (and [`RefineLossConfig::init_depth_m`]), with every stage-1 variable copied in.
+/// A stage-1 folder that already has a RefineNet initialises it too (as the reference loads an
+/// existing `refine2d_decoder.pth`).
+pub fn initial_refine_model(
+    stage1: &Stage1Model,
+    loss: &RefineLossConfig,
+    seed: u64,
+) -> Result<FusionModel, TrainError> {
+    let s1_arch = stage1.model.nets.arch;
+    check_refinable(&s1_arch)?;
+    tch::manual_seed(seed as i64);
+    let model = FusionModel::new(
+        Architecture {
+            refine: true,
+            ..s1_arch
+        },
+        stage1.device,
+    );
+    if let Some(d) = loss.init_depth_m {
+        init_refine_depth(&model, d)?;
+    }
+    copy_vars(&model, &stage1.model, &stage1.dir, false)?;
+    Ok(model)
+}
+
+/// Sets the biases of the RefineNet's disparity heads so that it starts at `depth_m`:
+/// sigmoid⁻¹((1/depth − 1/100)/(1/0.1 − 1/100)).
+fn init_refine_depth(model: &FusionModel, depth_m: f64) -> Result<(), TrainError> {
+    let (lo, hi) = (fd_nn::geometry::MIN_DEPTH, fd_nn::geometry::MAX_DEPTH);
+    if !(depth_m > lo && depth_m < hi) {
+        return Err(TrainError::Config(format!(
+            "init_depth_m = {depth_m} must lie strictly between {lo} and {hi}"
+        )));
+    }
+    let disp = (1.0 / depth_m - 1.0 / hi) / (1.0 / lo - 1.0 / hi);
+    let logit = (disp / (1.0 - disp)).ln();
+    let heads: Vec<String> = (0..4)
+        .map(|s| {
+            format!(
+                "refine2d_decoder.decoder.{}.conv.bias",
+                fd_nn::layers::dispconv_slot(s)
+            )
+        })
+        .collect();
+    let vars = model.vs.variables();
+    tch::no_grad(|| -> Result<(), TrainError> {
+        for h in &heads {
+            let v = vars
+                .get(h)
+                .ok_or_else(|| TrainError::Config(format!("the RefineNet has no {h}")))?;
+            let _ = v.shallow_clone().fill_(logit);
         }
         Ok(())
     })
@@ -539,11 +627,12 @@ fn teacher_plane(
     let path = teacher_path(teacher_dir, frame);
     let native = fd_kitti::depth_io::read_depth_npy(&path)?;
     let [h, w] = dataset.config().input_hw;
-    let small = resize_bilinear_cv2(&native, ImageSize::new(w, h)).map_err(|e| TrainError::Sample {
-        index: sample.index,
-        frame: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
+    let small =
+        resize_bilinear_cv2(&native, ImageSize::new(w, h)).map_err(|e| TrainError::Sample {
+            index: sample.index,
+            frame: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
     Ok(if sample.flipped {
         small.flipped_lr().into_vec()
     } else {
@@ -584,7 +673,8 @@ impl Stage2Loader {
                         let (samples, planes): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
                         let batch = collate(&samples, &cfg)?;
                         let flat: Vec<f32> = planes.concat();
-                        let teacher = Tensor::from_slice(&flat).view([samples.len() as i64, 1, h, w]);
+                        let teacher =
+                            Tensor::from_slice(&flat).view([samples.len() as i64, 1, h, w]);
                         Ok((batch, teacher))
                     });
                     let failed = item.is_err();
@@ -675,7 +765,11 @@ pub fn train_refine(
     let raw = KittiRaw::new(&cfg.data_dir);
     let frames = frames_with_teachers(cfg)?;
     let dataset = Arc::new(TrainDataset::new(raw.clone(), frames, data.clone())?);
-    let val = select_val_frames(cfg.val_split.as_deref(), &cfg.train_split, cfg.val_max_frames)?;
+    let val = select_val_frames(
+        cfg.val_split.as_deref(),
+        &cfg.train_split,
+        cfg.val_max_frames,
+    )?;
     let sched = cfg.optim.schedule();
     let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
     if per_epoch == 0 {
@@ -690,15 +784,8 @@ pub fn train_refine(
         total_steps = total_steps.min(m);
     }
 
-    tch::manual_seed(cfg.seed as i64);
-    let arch = Architecture {
-        refine: true,
-        ..s1_arch
-    };
-    let model = FusionModel::new(arch, device);
-    // A stage-1 folder that already has a RefineNet initialises it (as the reference loads an
-    // existing `refine2d_decoder.pth`).
-    copy_vars(&model, &stage1.model, &cfg.stage1_checkpoint, false)?;
+    let model = initial_refine_model(&stage1, &cfg.loss, cfg.seed)?;
+    let arch = model.nets.arch;
     drop(stage1.model);
     let mut params = BTreeMap::new();
     for (k, v) in model.vs.variables() {

@@ -160,8 +160,9 @@ pub fn teacher_frame(
     let lidar_m = native_lidar(raw, frame, &input, sampler, cfg.lidar_depth)?;
     let net_s = t0.elapsed().as_secs_f64();
     let lidar_ratio = if cfg.median_scale {
-        let ratio = lidar_median_ratio(&prediction_m, &lidar_m)
-            .ok_or_else(|| frame_err(frame, "no LiDAR pixel in the Garg crop for median scaling"))?;
+        let ratio = lidar_median_ratio(&prediction_m, &lidar_m).ok_or_else(|| {
+            frame_err(frame, "no LiDAR pixel in the Garg crop for median scaling")
+        })?;
         for v in prediction_m.as_mut_slice() {
             *v *= ratio;
         }

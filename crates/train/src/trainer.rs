@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use fd_geom::{ImageSize, PdrWindow};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_nn::checkpoint::{Provenance, Stage};
@@ -257,8 +258,8 @@ pub struct TrainState {
     pub config: RunConfig,
 }
 
-const OPTIMIZER_FILE: &str = "optimizer.safetensors";
-const STATE_FILE: &str = "train_state.json";
+pub(crate) const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+pub(crate) const STATE_FILE: &str = "train_state.json";
 const LATEST_FILE: &str = "LATEST";
 
 /// The checkpoint folder of the run.
@@ -274,50 +275,33 @@ pub fn latest_checkpoint(out_dir: &Path) -> Option<PathBuf> {
     p.join(STATE_FILE).is_file().then_some(p)
 }
 
-fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+pub(crate) fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     fd_kitti::atomic::write_bytes_atomic(path, bytes)?;
     Ok(())
 }
 
-/// Writes a checkpoint folder atomically: everything goes into a temp folder that is renamed
-/// into place, then `LATEST` is replaced.
-fn save_checkpoint(
+/// Writes a checkpoint folder `checkpoints/step_NNNNNNNN` of `out_dir` atomically (weights +
+/// `meta`, the optimiser moments, the resume state `state_json`): everything goes into a temp
+/// folder that is renamed into place, then `LATEST` is replaced.
+pub(crate) fn write_checkpoint(
+    out_dir: &Path,
+    step: u64,
     model: &FusionModel,
+    meta: &CheckpointMeta,
     opt: &Adam,
-    state: &TrainState,
-    input_hw: [usize; 2],
+    state_json: &[u8],
 ) -> Result<PathBuf, TrainError> {
-    let root = checkpoints_dir(&state.config.out_dir);
+    let root = checkpoints_dir(out_dir);
     std::fs::create_dir_all(&root).map_err(|e| TrainError::io(&root, e))?;
-    let name = format!("step_{:08}", state.step);
+    let name = format!("step_{step:08}");
     let final_dir = root.join(&name);
     let tmp = root.join(format!(".{name}.tmp{}", std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
     }
-    let mut meta = CheckpointMeta::new(model.nets.arch, input_hw, Stage::Stage1);
-    meta.step = state.step;
-    meta.epoch = state.epoch;
-    meta.preprocessing.pdr_mode = state.config.data.pdr_mode;
-    meta.preprocessing.beams = state.config.data.beams.clone();
-    meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
-    meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
-    if let Some(w) = state.config.data.pdr_window {
-        meta.preprocessing.pdr_window = w;
-    }
-    meta.provenance = Some(Provenance {
-        kind: "trained".into(),
-        sources: vec![state.config.train_split.display().to_string()],
-        note: Some(format!(
-            "fd-train stage 1, metres per depth unit {}",
-            state.config.loss.lidar.metres_per_unit()
-        )),
-    });
-    model.save_checkpoint(&tmp, &meta)?;
+    model.save_checkpoint(&tmp, meta)?;
     opt.save(&tmp.join(OPTIMIZER_FILE))?;
-    let json = serde_json::to_vec_pretty(state)
-        .map_err(|e| TrainError::Config(format!("train state: {e}")))?;
-    write_file_atomic(&tmp.join(STATE_FILE), &json)?;
+    write_file_atomic(&tmp.join(STATE_FILE), state_json)?;
     if final_dir.exists() {
         std::fs::remove_dir_all(&final_dir).map_err(|e| TrainError::io(&final_dir, e))?;
     }
@@ -326,17 +310,64 @@ fn save_checkpoint(
     Ok(final_dir)
 }
 
+/// The stage-1 checkpoint of `state` (metadata from its run config).
+fn save_checkpoint(
+    model: &FusionModel,
+    opt: &Adam,
+    state: &TrainState,
+    input_hw: [usize; 2],
+) -> Result<PathBuf, TrainError> {
+    let mut meta = CheckpointMeta::new(model.nets.arch, input_hw, Stage::Stage1);
+    meta.step = state.step;
+    meta.epoch = state.epoch;
+    meta.preprocessing.pdr_mode = state.config.data.pdr_mode;
+    meta.preprocessing.beams = state.config.data.beams.clone();
+    meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
+    meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
+    // The window the data pipeline used: without an explicit one, the official window scaled
+    // to the input size (not the 192×640 default of the metadata type).
+    meta.preprocessing.pdr_window = state
+        .config
+        .data
+        .pdr_window
+        .unwrap_or_else(|| PdrWindow::official_for(ImageSize::new(input_hw[1], input_hw[0])));
+    meta.provenance = Some(Provenance {
+        kind: "trained".into(),
+        sources: vec![state.config.train_split.display().to_string()],
+        note: Some(format!(
+            "fd-train stage 1, metres per depth unit {}",
+            state.config.loss.lidar.metres_per_unit()
+        )),
+    });
+    let json = serde_json::to_vec_pretty(state)
+        .map_err(|e| TrainError::Config(format!("train state: {e}")))?;
+    write_checkpoint(&state.config.out_dir, state.step, model, &meta, opt, &json)
+}
+
 fn val_frames(cfg: &RunConfig) -> Result<Vec<FrameRef>, TrainError> {
-    let Some(path) = &cfg.val_split else {
+    select_val_frames(
+        cfg.val_split.as_deref(),
+        &cfg.train_split,
+        cfg.val_max_frames,
+    )
+}
+
+/// The validation frames: at most `n` (0 = all) evenly spaced frames of `val_split`, which must
+/// not be the training split.
+pub(crate) fn select_val_frames(
+    val_split: Option<&Path>,
+    train_split: &Path,
+    n: usize,
+) -> Result<Vec<FrameRef>, TrainError> {
+    let Some(path) = val_split else {
         return Ok(Vec::new());
     };
-    if path == &cfg.train_split {
+    if path == train_split {
         return Err(TrainError::Config(
             "the validation split must be held out, not the training split".into(),
         ));
     }
     let all: Vec<FrameRef> = read_split(path)?.frames().cloned().collect();
-    let n = cfg.val_max_frames;
     if n == 0 || all.len() <= n {
         return Ok(all);
     }
@@ -425,27 +456,7 @@ pub fn train(
         }
     }
 
-    let log_path = cfg.out_dir.join("log.csv");
-    let mut log_rows: Vec<String> = std::fs::read_to_string(&log_path)
-        .map(|s| s.lines().map(str::to_owned).collect())
-        .unwrap_or_default();
-    // Rows past the resumed step belong to steps that are redone.
-    log_rows.retain(|r| {
-        r.split(',')
-            .next()
-            .and_then(|s| s.parse::<u64>().ok())
-            .is_none_or(|s| s <= state.step)
-    });
-    let mut curve: Vec<(u64, f64)> = log_rows
-        .iter()
-        .filter_map(|r| {
-            let mut it = r.split(',');
-            let s = it.next()?.parse().ok()?;
-            let _epoch = it.next()?;
-            let _lr = it.next()?;
-            Some((s, it.next()?.parse().ok()?))
-        })
-        .collect();
+    let mut log = LossLog::open(&cfg.out_dir, state.step);
     let start_step = state.step;
     let started = Instant::now();
     let mut last_val = None;
@@ -482,12 +493,7 @@ pub fn train(
             state.adam_steps = opt.steps;
             let terms = out.terms.named();
             drop(out);
-            let mut row = format!("{},{},{lr:e},{loss}", state.step, state.epoch);
-            for (_, v) in terms.iter().skip(1) {
-                row.push_str(&format!(",{v}"));
-            }
-            log_rows.push(row);
-            curve.push((state.step, loss));
+            log.push(state.step, state.epoch, lr, loss, &terms);
 
             let epoch_done = state.batch_in_epoch >= per_epoch;
             let finished = state.step >= total_steps;
@@ -520,7 +526,7 @@ pub fn train(
                 || epoch_done
                 || finished
             {
-                write_log(&log_path, &terms, &log_rows)?;
+                log.write(&terms)?;
                 let dir = save_checkpoint(&model, &opt, &state, input_hw)?;
                 ckpt = Some(dir.clone());
                 last_checkpoint = Some(dir);
@@ -549,10 +555,7 @@ pub fn train(
         }
     }
     if !stopped {
-        write_log(&log_path, &[], &log_rows)?;
-        if let Err(e) = plot_loss_curve(&curve, &cfg.out_dir.join("loss_curve.png")) {
-            tracing::warn!("loss curve: {e}");
-        }
+        log.finish(&cfg.out_dir)?;
     }
     let elapsed = started.elapsed().as_secs_f64().max(1e-9);
     Ok(TrainSummary {
@@ -565,7 +568,74 @@ pub fn train(
     })
 }
 
-fn append_line(path: &Path, line: &str) -> Result<(), TrainError> {
+/// The CSV loss log (`log.csv`: step, epoch, lr, total, then the named terms) and the loss
+/// curve; on resume, rows past the resumed step are dropped (those steps are redone).
+#[derive(Debug)]
+pub(crate) struct LossLog {
+    path: PathBuf,
+    rows: Vec<String>,
+    curve: Vec<(u64, f64)>,
+}
+
+impl LossLog {
+    /// Reads `out_dir/log.csv` if there is one, keeping the rows up to `step`.
+    pub(crate) fn open(out_dir: &Path, step: u64) -> Self {
+        let path = out_dir.join("log.csv");
+        let mut rows: Vec<String> = std::fs::read_to_string(&path)
+            .map(|s| s.lines().map(str::to_owned).collect())
+            .unwrap_or_default();
+        rows.retain(|r| {
+            r.split(',')
+                .next()
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_none_or(|s| s <= step)
+        });
+        let curve = rows
+            .iter()
+            .filter_map(|r| {
+                let mut it = r.split(',');
+                let s = it.next()?.parse().ok()?;
+                let _epoch = it.next()?;
+                let _lr = it.next()?;
+                Some((s, it.next()?.parse().ok()?))
+            })
+            .collect();
+        Self { path, rows, curve }
+    }
+
+    /// Adds the row of one step; `terms[0]` is the total (already in `loss`).
+    pub(crate) fn push(
+        &mut self,
+        step: u64,
+        epoch: u64,
+        lr: f64,
+        loss: f64,
+        terms: &[(String, f64)],
+    ) {
+        let mut row = format!("{step},{epoch},{lr:e},{loss}");
+        for (_, v) in terms.iter().skip(1) {
+            row.push_str(&format!(",{v}"));
+        }
+        self.rows.push(row);
+        self.curve.push((step, loss));
+    }
+
+    /// Rewrites the CSV (the header from `terms` when the file has none yet).
+    pub(crate) fn write(&self, terms: &[(String, f64)]) -> Result<(), TrainError> {
+        write_log(&self.path, terms, &self.rows)
+    }
+
+    /// Final write of the CSV and the loss-curve PNG in `out_dir`.
+    pub(crate) fn finish(&self, out_dir: &Path) -> Result<(), TrainError> {
+        write_log(&self.path, &[], &self.rows)?;
+        if let Err(e) = plot_loss_curve(&self.curve, &out_dir.join("loss_curve.png")) {
+            tracing::warn!("loss curve: {e}");
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn append_line(path: &Path, line: &str) -> Result<(), TrainError> {
     use std::io::Write;
     let mut f = std::fs::OpenOptions::new()
         .create(true)

@@ -18,10 +18,12 @@ use fd_geom::{BeamSampler, DepthMap};
 use fd_kitti::split::read_split;
 use fd_kitti::{Camera, FrameRef, KittiRaw};
 use fd_metrics::{eigen_metrics, EigenConfig, Scaling};
-use fd_nn::{Architecture, FusionModel};
+use fd_nn::FusionModel;
 use fd_synth::SynthDrive;
 use fd_train::eval::{load_eval_frame, read_gt, GtSource};
-use fd_train::refine::{predict_refined_disparity, train_refine, RefineRunConfig};
+use fd_train::refine::{
+    initial_refine_model, predict_refined_disparity, train_refine, RefineRunConfig,
+};
 use fd_train::teacher::{
     generate_teacher, read_teacher, teacher_frame, Stage1Model, TeacherConfig, TeacherOutcome,
 };
@@ -157,10 +159,17 @@ fn refine_errors(
     (vs_gt, vs_teacher, secs / frames.len() as f64)
 }
 
-#[test]
-fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let s = setup(env_steps("FD_REFINE_S1_STEPS", 30));
+/// What [`scenario`] measured: mean (AbsRel, RMSE) against the GT over the training frames.
+struct Figures {
+    stage1: (f64, f64),
+    gdc: (f64, f64),
+    refine: (f64, f64),
+}
+
+/// Stage 1 for `s1_steps`, the teacher, stage 2 for `s2_steps`; asserts the properties every
+/// length must show and returns the figures.
+fn scenario(s1_steps: u64, s2_steps: u64) -> Figures {
+    let s = setup(s1_steps);
     let raw = KittiRaw::new(&s.drive.root);
     let train_frames = frames(&s.drive.split_dir.join("train_files.txt"));
     assert!(train_frames.iter().any(|f| f.camera == Camera::Right));
@@ -222,7 +231,10 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
         eprintln!(
             "{name}: stage-1 AbsRel {a_rel:.4} RMSE {a_rmse:.3} m → GDC AbsRel {b_rel:.4} RMSE {b_rmse:.3} m"
         );
-        assert!(b_rel < a_rel, "{name}: GDC AbsRel {b_rel} vs stage 1 {a_rel}");
+        assert!(
+            b_rel < a_rel,
+            "{name}: GDC AbsRel {b_rel} vs stage 1 {a_rel}"
+        );
     }
     eprintln!(
         "per frame: stage-1 read + forward {:.3} s, GDC {:.3} s",
@@ -231,26 +243,36 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
     );
 
     // Stage 2: the RefineNet, initialised as the trainer does, against the trained one.
-    let steps = env_steps("FD_REFINE_S2_STEPS", 40);
-    let cfg = refine_config(&s, &cache, "stage2", steps);
-    tch::manual_seed(cfg.seed as i64);
-    let initial = FusionModel::new(
-        Architecture {
-            refine: true,
-            ..stage1.model.nets.arch
-        },
-        Device::Cpu,
-    );
+    let steps = s2_steps;
+    let mut cfg = refine_config(&s, &cache, "stage2", steps);
+    // The fresh RefineNet predicts ≈ 0.2 m everywhere, so the official 2 m gate would leave the
+    // distillation empty; without the gate the term pulls it towards the teacher at once.
+    cfg.loss.distill_gate_warmup_steps = env_steps("FD_REFINE_WARMUP", steps);
+    cfg.optim.lr = Some(env_steps("FD_REFINE_LR_E6", 100) as f64 * 1e-6);
+    let init = env_steps("FD_REFINE_INIT_M", 10);
+    cfg.loss.init_depth_m = (init > 0).then_some(init as f64);
+    let initial = initial_refine_model(&stage1, &cfg.loss, cfg.seed).unwrap();
     let t = Instant::now();
     let summary = train_refine(&cfg, &mut |r| {
-        if r.step % 10 == 0 {
-            let d = r.terms.iter().find(|(k, _)| k == "distill_valid").unwrap().1;
-            eprintln!("stage 2 step {} loss {:.4} distill pixels {d}", r.step, r.loss);
+        if r.step % 4 == 0 {
+            let d = r
+                .terms
+                .iter()
+                .find(|(k, _)| k == "distill_valid")
+                .unwrap()
+                .1;
+            eprintln!(
+                "stage 2 step {} loss {:.4} distill pixels {d}",
+                r.step, r.loss
+            );
         }
         ControlFlow::Continue(())
     })
     .unwrap();
-    eprintln!("stage 2: {steps} steps in {:.1} s", t.elapsed().as_secs_f64());
+    eprintln!(
+        "stage 2: {steps} steps in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
     let dir = summary.last_checkpoint.unwrap();
     let (trained, meta) = FusionModel::from_checkpoint(&dir, Device::Cpu).unwrap();
     assert_eq!(meta.stage, fd_nn::checkpoint::Stage::Stage2);
@@ -264,15 +286,6 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
     for (k, v) in &before {
         assert!(v.equal(&after[k]), "{k} changed during stage 2");
     }
-    // Initial RefineNet = the trainer's init with the stage-1 weights copied in.
-    tch::no_grad(|| {
-        let init_vars = initial.vs.variables();
-        for (k, mut v) in init_vars {
-            if let Some(src) = before.get(&k) {
-                v.copy_(src);
-            }
-        }
-    });
 
     let (init_gt, init_teacher, _) = refine_errors(&initial, &s, &train_frames, &cache);
     let (ref_gt, ref_teacher, refine_s) = refine_errors(&trained, &s, &train_frames, &cache);
@@ -300,9 +313,42 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
     let (i_rel, _) = init_teacher.get();
     let (t_rel, _) = ref_teacher.get();
     assert!(t_rel < 0.5 * i_rel, "vs teacher: {i_rel} → {t_rel}");
-    let (ig, _) = init_gt.get();
+    // The student reaches its teacher's quality against the GT.
     let (tg, _) = ref_gt.get();
-    assert!(tg < 0.5 * ig, "vs GT: {ig} → {tg}");
+    let (gg, _) = gdc_all.get();
+    assert!(tg < 1.25 * gg, "RefineNet AbsRel {tg} vs teacher's {gg}");
+    Figures {
+        stage1: s1_all.get(),
+        gdc: gdc_all.get(),
+        refine: ref_gt.get(),
+    }
+}
+
+#[test]
+fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    scenario(
+        env_steps("FD_REFINE_S1_STEPS", 4),
+        env_steps("FD_REFINE_S2_STEPS", 16),
+    );
+}
+
+#[test]
+#[ignore = "minutes on 2 CPU cores: cargo test -p fd-train --release --test refine -- --ignored"]
+fn longer_stage2_beats_stage1_on_a_synthetic_drive() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let f = scenario(150, 150);
+    eprintln!(
+        "AbsRel stage 1 {:.4} → GDC {:.4} → RefineNet {:.4}",
+        f.stage1.0, f.gdc.0, f.refine.0
+    );
+    assert!(f.gdc.0 < f.stage1.0);
+    assert!(
+        f.refine.0 < f.stage1.0,
+        "RefineNet {} vs stage 1 {}",
+        f.refine.0,
+        f.stage1.0
+    );
 }
 
 #[test]
