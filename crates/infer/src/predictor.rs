@@ -208,6 +208,20 @@ fn to_depth_map(t: &Tensor) -> Result<DepthMap, InferError> {
     DepthMap::from_vec(size, data).map_err(|e| InferError::Config(e.to_string()))
 }
 
+/// `input` with its calibration's image size dropped unless `check` (the principal point is
+/// still checked).
+pub(crate) fn size_policy(input: FrameInput, check: bool) -> FrameInput {
+    if check || input.calib.image_size.is_none() {
+        return input;
+    }
+    let mut calib = (*input.calib).clone();
+    calib.image_size = None;
+    FrameInput {
+        calib: Arc::new(calib),
+        ..input
+    }
+}
+
 /// numpy's median (mean of the middle pair) of `v`, reordered in place.
 fn median(v: &mut [f32]) -> Option<f32> {
     fd_metrics::Median::NumpyMean.of_mut(v)
@@ -327,17 +341,8 @@ impl Predictor {
 
     /// Preprocesses a frame (CPU only; see [`Preprocessor::prepare`]).
     pub fn prepare(&self, input: FrameInput) -> Result<PreparedFrame, InferError> {
-        let input = if self.opts.check_image_size {
-            input
-        } else {
-            let mut calib = (*input.calib).clone();
-            calib.image_size = None;
-            FrameInput {
-                calib: Arc::new(calib),
-                ..input
-            }
-        };
-        self.pre.prepare(input)
+        self.pre
+            .prepare(size_policy(input, self.opts.check_image_size))
     }
 
     /// The scaled disparity at network resolution and the metres per unit it is in.

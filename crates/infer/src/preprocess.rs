@@ -50,7 +50,8 @@ pub struct PreprocessConfig {
     pub resize: ResizeFilter,
     /// Points kept from the scan (`None` = the scan as given, for sensors that are already sparse).
     pub beams: Option<BeamSelection>,
-    /// LiDAR-to-network-image placement.
+    /// LiDAR-to-network-image placement (pad mode falls back to aligned for images larger than
+    /// twice the network size, see [`Preprocessor::alignment_for`]).
     pub lidar_alignment: LidarAlignment,
     /// PDR neighbourhood.
     pub pdr_mode: PdrMode,
@@ -136,6 +137,8 @@ pub struct PreparedFrame {
     pub lidar_points: usize,
     /// LiDAR pixels in the network-size map.
     pub lidar_pixels_net: usize,
+    /// The LiDAR placement used (see [`Preprocessor::alignment_for`]).
+    pub lidar_alignment: LidarAlignment,
     /// Timings so far (read, resize, sparsify, project, PDR).
     pub timings: StageTimings,
 }
@@ -192,6 +195,24 @@ impl Preprocessor {
         chw
     }
 
+    /// The LiDAR alignment used for an image of `native`: the configured one, except that the
+    /// official pad-then-pool placement, which only exists for images up to twice the network
+    /// size, falls back to [`LidarAlignment::Aligned`] for larger images.
+    pub fn alignment_for(&self, native: ImageSize) -> LidarAlignment {
+        let net = self.net_size();
+        match self.cfg.lidar_alignment {
+            LidarAlignment::Pad
+                if native.width > 2 * net.width || native.height > 2 * net.height =>
+            {
+                tracing::debug!(
+                    "{native} image exceeds twice the {net} network size: LiDAR map aligned instead of padded"
+                );
+                LidarAlignment::Aligned
+            }
+            a => a,
+        }
+    }
+
     /// Prepares `input`: checks it against its calibration, resizes, sub-samples, projects,
     /// builds the PDR.
     pub fn prepare(&self, input: FrameInput) -> Result<PreparedFrame, InferError> {
@@ -236,9 +257,10 @@ impl Preprocessor {
 
         let t = Instant::now();
         let net_size = self.net_size();
+        let alignment = self.alignment_for(native_size);
         let opts = LidarMapOptions {
             net_size,
-            alignment: self.cfg.lidar_alignment,
+            alignment,
             ..LidarMapOptions::default()
         };
         let map = lidar_map(
@@ -287,6 +309,7 @@ impl Preprocessor {
             lidar_native_m,
             lidar_points: cloud.len(),
             lidar_pixels_net: map.len(),
+            lidar_alignment: alignment,
             timings,
         })
     }

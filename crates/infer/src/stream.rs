@@ -15,6 +15,7 @@ use fd_kitti::object::KittiObject;
 use fd_kitti::velodyne::read_bin;
 use fd_kitti::{Camera, FrameRef, KittiRaw};
 
+use crate::predictor::size_policy;
 use crate::{
     CameraCalib, FrameInput, FrameWriter, InferError, Prediction, Predictor, PreparedFrame,
     StageTimings, WrittenFiles,
@@ -253,14 +254,9 @@ pub fn run_stream(
             .spawn_scoped(scope, move || {
                 for (index, source) in sources.into_iter().enumerate() {
                     let name = source.name();
-                    let prepared = source.load().and_then(|mut input| {
-                        if !check_size {
-                            let mut c = (*input.calib).clone();
-                            c.image_size = None;
-                            input.calib = Arc::new(c);
-                        }
-                        pre.prepare(input)
-                    });
+                    let prepared = source
+                        .load()
+                        .and_then(|input| pre.prepare(size_policy(input, check_size)));
                     // The receiver is gone when the stream was stopped: end quietly.
                     if tx.send((index, name, prepared)).is_err() {
                         return;

@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use common::{fixture, INPUT_HW};
 use fd_gdc::GdcParams;
-use fd_geom::{BeamSampler, DepthMap, ImageSize, PointCloud};
+use fd_geom::{BeamSampler, DepthMap, ImageSize, LidarAlignment, PointCloud};
 use fd_infer::stream::{raw_frame_name, CalibSource};
 use fd_infer::{
     export_detection, run_stream, BeamMode, CameraCalib, DepthScale, DetectionExport, FrameFiles,
@@ -584,5 +584,41 @@ fn pseudo_lidar_export_over_an_object_layout() {
             scan.cloud.points.iter().all(|q| q[2] < 1.0),
             "height filter"
         );
+    }
+}
+
+#[test]
+fn images_of_any_size_work_with_pinhole_calibrations() {
+    let f = fixture();
+    let pred = f.predictor(PredictorOptions::default());
+    let good = load_raw_frame(6);
+    let [fx, fy, cx, cy] = good.calib.intrinsics_px();
+    let cam_from_velo = good.calib.camera_from_rect().unwrap() * good.calib.rect_from_velo;
+    // Larger than twice the network size (no official padding exists) and smaller.
+    for (w, h, alignment) in [
+        (500u32, 160u32, LidarAlignment::Aligned),
+        (300, 100, LidarAlignment::Pad),
+    ] {
+        let (sx, sy) = (f64::from(w) / 384.0, f64::from(h) / 128.0);
+        let k = [
+            fx * sx,
+            fy * sy,
+            (cx + 0.5) * sx - 0.5,
+            (cy + 0.5) * sy - 0.5,
+        ];
+        let calib = CameraCalib::from_intrinsics(k, cam_from_velo, None, "scaled").unwrap();
+        let image =
+            image::imageops::resize(&good.image, w, h, image::imageops::FilterType::Triangle);
+        let input = FrameInput::new("scaled", image, good.cloud.clone(), Arc::new(calib));
+        let prepared = pred.prepare(input).unwrap();
+        assert_eq!(prepared.lidar_alignment, alignment, "{w}x{h}");
+        assert!(prepared.lidar_pixels_net > 20);
+        let p = pred.predict_prepared(prepared).unwrap();
+        assert_eq!(p.depth_m.size(), ImageSize::new(w as usize, h as usize));
+        assert!(p
+            .depth_m
+            .as_slice()
+            .iter()
+            .all(|d| d.is_finite() && *d > 0.0));
     }
 }
