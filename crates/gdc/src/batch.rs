@@ -168,7 +168,8 @@ where
             });
         }
         drop(tx);
-        for (index, result) in rx.iter() {
+        // Consumed: leaving the loop drops the receiver, so blocked senders give up.
+        for (index, result) in rx {
             if report(index, result).is_break() {
                 // Frames in flight finish but are not reported.
                 stop.store(true, Ordering::Relaxed);

@@ -14,14 +14,20 @@
 //! 4. Minimise ‖(I − W)·[x; g]‖² over the free depths x with the anchors clamped to the LiDAR g,
 //!    by CG on the normal equations from x = prediction with SciPy's legacy stopping rule
 //!    (early stopping is part of the method: solving to convergence is worse). AᵀA is applied
-//!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations.
+//!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations (an
+//!    AVX2 version of the sweep where the CPU has it, same bits).
 //! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
 //!
 //! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`]
 //! (frames in memory), [`correct_stream`] (a data set: frames loaded on demand, a few in
 //! flight, per-frame errors and progress), and [`build_graph`] for stage-by-stage parity
 //! checks. There is no global state; every reduction runs in fixed chunks, so results are
-//! bit-identical for any number of threads.
+//! bit-identical for any number of threads, frames in flight or CPU features.
+//!
+//! Speed (375×1242, FusionDepth settings, `benches/gdc.rs`): ≈ 190 ms of CPU per frame, about
+//! half neighbour search and half CG (≈ 104 iterations). One frame uses every rayon thread;
+//! for a data set, [`correct_stream`] with one frame in flight per core gives the best
+//! throughput.
 #![warn(missing_docs)]
 
 mod batch;
