@@ -5,8 +5,9 @@
 //! with and without GDC. The frame is a synthetic KITTI-sized (1242×375) drive frame with a
 //! simulated HDL-64E scan.
 //!
-//! `cargo bench -p fd-infer --bench latency`; torch threads from `FD_BENCH_THREADS` (default 2),
-//! device from `FUSIONDEPTH_DEVICE` (default cpu).
+//! `cargo bench -p fd-infer --bench latency`; torch threads from `FD_BENCH_THREADS` (default 1:
+//! on a shared 2-core machine two OpenMP threads spin against other processes and the forward
+//! takes several times longer), device from `FUSIONDEPTH_DEVICE` (default cpu).
 
 use std::time::Duration;
 
@@ -24,7 +25,7 @@ fn latency(c: &mut Criterion) {
     let threads = std::env::var("FD_BENCH_THREADS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(2);
+        .unwrap_or(1);
     tch::set_num_threads(threads);
     let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
     let tmp = tempfile::tempdir().expect("tempdir");
@@ -129,6 +130,9 @@ fn latency(c: &mut Criterion) {
     });
     g.finish();
     for (label, s, k) in [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)] {
+        if k == 0 {
+            continue;
+        }
         let mean = s.div(k);
         let stages: Vec<String> = mean
             .stages()

@@ -311,9 +311,12 @@ fn bad_inputs_are_errors_naming_the_file_and_problem() {
 
     // A checkpoint whose metadata names another architecture than its weights.
     let ck = f.scratch("bad_ckpt");
-    for name in ["weights.safetensors", "checkpoint.json"] {
-        std::fs::copy(f.stage1.join(name), ck.join(name)).unwrap();
-    }
+    // The ~90 MB weights as a hard link (never written to); the metadata as a copy.
+    let weights = "weights.safetensors";
+    std::fs::hard_link(f.stage1.join(weights), ck.join(weights))
+        .or_else(|_| std::fs::copy(f.stage1.join(weights), ck.join(weights)).map(|_| ()))
+        .unwrap();
+    std::fs::copy(f.stage1.join("checkpoint.json"), ck.join("checkpoint.json")).unwrap();
     let meta_path = ck.join("checkpoint.json");
     let mut j: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();

@@ -30,12 +30,35 @@ fn save(dir: &Path, arch: Architecture, stage: Stage, seed: i64) {
     model.save_checkpoint(dir, &meta).expect("save checkpoint");
 }
 
+const PREFIX: &str = "fd-infer-fixture-";
+
+/// Statics are never dropped, so each run's fixture (~200 MB of checkpoints) is removed by a
+/// later run once its process is gone.
+fn remove_stale_fixtures(tmp: &Path) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(tmp) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(PREFIX)) else {
+            continue;
+        };
+        if !Path::new("/proc").join(pid).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 pub fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         tch::set_num_threads(1);
-        let root = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-            .join(format!("fd-infer-fixture-{}", std::process::id()));
+        let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+        remove_stale_fixtures(&tmp);
+        let root = tmp.join(format!("{PREFIX}{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let cfg = SynthConfig {
             frames: 8,
