@@ -11,7 +11,9 @@ mod common;
 
 use common::{frame, BenchFrame};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use fd_gdc::{correct, correct_stream, BatchOptions, GdcInput, GdcParams, GdcTimings};
+use fd_gdc::{
+    correct, correct_batch, correct_stream, BatchOptions, GdcFrame, GdcInput, GdcParams, GdcTimings,
+};
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
@@ -133,6 +135,31 @@ fn print_batch(f: &BenchFrame, params: &GdcParams, frames: usize, in_flight: usi
     );
 }
 
+/// The same batch through [`correct_batch`] (a rayon parallel iterator over frames, each frame's
+/// stages nested in it), for comparison with [`print_batch`].
+fn print_par_batch(f: &BenchFrame, params: &GdcParams, frames: usize) {
+    let batch: Vec<GdcFrame> = (0..frames)
+        .map(|_| GdcFrame {
+            pred_depth_m: &f.pred,
+            lidar_m: &f.lidar,
+            calib: &f.calib,
+        })
+        .collect();
+    let start = Instant::now();
+    for r in correct_batch(&batch, params) {
+        r.expect("gdc");
+    }
+    let per_frame = start.elapsed().as_secs_f64() * 1e3 / frames as f64;
+    eprintln!(
+        "[gdc {} correct_batch (rayon over frames), {frames} frames, {} threads] {per_frame:.1} ms/frame = \
+         {:.1} FPS | load {}",
+        f.label,
+        rayon::current_num_threads(),
+        1e3 / per_frame,
+        load_average(),
+    );
+}
+
 fn bench_gdc(c: &mut Criterion) {
     let params = GdcParams::fusiondepth_beams();
     let frames: Vec<BenchFrame> = RESOLUTIONS.iter().map(|&(h, w)| frame(h, w)).collect();
@@ -140,6 +167,7 @@ fn bench_gdc(c: &mut Criterion) {
         print_stages(f, &params, 1);
         print_stages(f, &params, rayon::current_num_threads());
         print_batch(f, &params, 8, 2);
+        print_par_batch(f, &params, 8);
     }
 
     let mut group = c.benchmark_group("gdc_frame");
