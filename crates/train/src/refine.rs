@@ -182,6 +182,8 @@ pub struct RefineRunConfig {
     pub torch_threads: usize,
     /// Fail when a training frame has no cached teacher (otherwise it is left out, with a warning).
     pub require_all_teachers: bool,
+    /// Keep only the newest this many checkpoints (0 = all; each holds every network).
+    pub keep_checkpoints: usize,
 }
 
 impl Default for RefineRunConfig {
@@ -206,6 +208,7 @@ impl Default for RefineRunConfig {
             resume: false,
             torch_threads: 0,
             require_all_teachers: true,
+            keep_checkpoints: 3,
         }
     }
 }
@@ -919,7 +922,15 @@ pub fn train_refine(
                 meta.epoch = state.epoch;
                 let json = serde_json::to_vec_pretty(&state)
                     .map_err(|e| TrainError::Config(format!("stage-2 state: {e}")))?;
-                let dir = write_checkpoint(&cfg.out_dir, state.step, &model, &meta, &opt, &json)?;
+                let dir = write_checkpoint(
+                    &cfg.out_dir,
+                    state.step,
+                    &model,
+                    &meta,
+                    &opt,
+                    &json,
+                    cfg.keep_checkpoints,
+                )?;
                 ckpt = Some(dir.clone());
                 last_checkpoint = Some(dir);
             }

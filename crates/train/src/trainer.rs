@@ -282,7 +282,8 @@ pub(crate) fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainEr
 
 /// Writes a checkpoint folder `checkpoints/step_NNNNNNNN` of `out_dir` atomically (weights +
 /// `meta`, the optimiser moments, the resume state `state_json`): everything goes into a temp
-/// folder that is renamed into place, then `LATEST` is replaced.
+/// folder that is renamed into place, then `LATEST` is replaced. With `keep > 0` only the
+/// newest `keep` checkpoint folders are kept afterwards.
 pub(crate) fn write_checkpoint(
     out_dir: &Path,
     step: u64,
@@ -290,6 +291,7 @@ pub(crate) fn write_checkpoint(
     meta: &CheckpointMeta,
     opt: &Adam,
     state_json: &[u8],
+    keep: usize,
 ) -> Result<PathBuf, TrainError> {
     let root = checkpoints_dir(out_dir);
     std::fs::create_dir_all(&root).map_err(|e| TrainError::io(&root, e))?;
@@ -307,7 +309,30 @@ pub(crate) fn write_checkpoint(
     }
     std::fs::rename(&tmp, &final_dir).map_err(|e| TrainError::io(&final_dir, e))?;
     write_file_atomic(&root.join(LATEST_FILE), name.as_bytes())?;
+    if keep > 0 {
+        prune_checkpoints(&root, keep)?;
+    }
     Ok(final_dir)
+}
+
+/// Removes all but the newest `keep` `step_*` folders of `root` (names sort by step).
+fn prune_checkpoints(root: &Path, keep: usize) -> Result<(), TrainError> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .map_err(|e| TrainError::io(root, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_dir()
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("step_"))
+        })
+        .collect();
+    dirs.sort();
+    let n = dirs.len().saturating_sub(keep);
+    for d in &dirs[..n] {
+        std::fs::remove_dir_all(d).map_err(|e| TrainError::io(d, e))?;
+    }
+    Ok(())
 }
 
 /// The stage-1 checkpoint of `state` (metadata from its run config).
@@ -341,7 +366,15 @@ fn save_checkpoint(
     });
     let json = serde_json::to_vec_pretty(state)
         .map_err(|e| TrainError::Config(format!("train state: {e}")))?;
-    write_checkpoint(&state.config.out_dir, state.step, model, &meta, opt, &json)
+    write_checkpoint(
+        &state.config.out_dir,
+        state.step,
+        model,
+        &meta,
+        opt,
+        &json,
+        0,
+    )
 }
 
 fn val_frames(cfg: &RunConfig) -> Result<Vec<FrameRef>, TrainError> {

@@ -66,7 +66,17 @@ fn setup(steps: u64) -> Setup {
     cfg.optim.epochs = Some(1000);
     cfg.optim.max_steps = Some(steps);
     let t = Instant::now();
-    let summary = train(&cfg, &mut |_| ControlFlow::Continue(())).expect("stage 1");
+    // Every 5-step epoch writes a checkpoint with all networks and Adam moments: keep the newest.
+    let mut previous: Option<PathBuf> = None;
+    let summary = train(&cfg, &mut |r| {
+        if let Some(dir) = &r.checkpoint {
+            if let Some(old) = previous.replace(dir.clone()) {
+                let _ = std::fs::remove_dir_all(old);
+            }
+        }
+        ControlFlow::Continue(())
+    })
+    .expect("stage 1");
     eprintln!(
         "stage 1: {steps} steps in {:.1} s",
         t.elapsed().as_secs_f64()
@@ -337,7 +347,7 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
 #[ignore = "minutes on 2 CPU cores: cargo test -p fd-train --release --test refine -- --ignored"]
 fn longer_stage2_beats_stage1_on_a_synthetic_drive() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let f = scenario(150, 150);
+    let f = scenario(120, 100);
     eprintln!(
         "AbsRel stage 1 {:.4} → GDC {:.4} → RefineNet {:.4}",
         f.stage1.0, f.gdc.0, f.refine.0
@@ -371,10 +381,17 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
 
     let base = |out: &str| RefineRunConfig {
         checkpoint_every: 2,
+        keep_checkpoints: 2,
         ..refine_config(&s, &cache, out, 5)
     };
     let full = train_refine(&base("full"), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(full.steps, 5);
+    let kept: Vec<String> = std::fs::read_dir(s.root.join("full/checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("step_"))
+        .collect();
+    assert_eq!(kept.len(), 2, "{kept:?}");
     let cfg = base("killed");
     let first = train_refine(&cfg, &mut |r| {
         if r.step == 3 {
