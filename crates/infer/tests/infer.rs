@@ -432,6 +432,23 @@ fn stage2_checkpoint_uses_the_refined_metric_depth() {
     assert!(refined.uses_refine());
     let r = refined.predict(load_raw_frame(3)).unwrap();
     assert!(r.refined);
+    // The same refined disparity as fd-train's stage-2 evaluation path.
+    let meta = refined.meta();
+    let cfg = DataConfig {
+        input_hw: meta.input_hw,
+        beams: meta.preprocessing.beams.clone(),
+        lidar_alignment: meta.preprocessing.lidar_alignment,
+        pdr_mode: meta.preprocessing.pdr_mode,
+        ..DataConfig::default()
+    };
+    let sampler = BeamSampler::new(cfg.beams.clone()).unwrap();
+    let ev = load_eval_frame(&f.raw(), &f.frame(3), &cfg, &sampler).unwrap();
+    let train_disp =
+        fd_train::refine::predict_refined_disparity(&refined.model().nets, &ev, &cfg, Device::Cpu)
+            .unwrap();
+    for (a, b) in r.disparity_net.as_slice().iter().zip(train_disp.as_slice()) {
+        assert!((a - b).abs() <= 1e-5 * b.abs(), "{a} vs {b}");
+    }
     assert_eq!(r.metres_per_unit, 1.0);
     assert!(r
         .depth_m
