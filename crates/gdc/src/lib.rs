@@ -25,9 +25,9 @@
 //! bit-identical for any number of threads, frames in flight or CPU features.
 //!
 //! Speed (375×1242, FusionDepth settings, `benches/gdc.rs`): ≈ 190 ms of CPU per frame, about
-//! half neighbour search and half CG (≈ 104 iterations). One frame uses every rayon thread;
-//! for a data set, [`correct_stream`] with one frame in flight per core gives the best
-//! throughput.
+//! half neighbour search and half CG (≈ 104 iterations). One frame uses every rayon thread
+//! (fine-grained: it needs idle cores to gain); for a data set, [`correct_stream`] keeps one
+//! frame in flight per core, each frame on its own thread.
 #![warn(missing_docs)]
 
 mod batch;
