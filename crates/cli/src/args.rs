@@ -37,6 +37,10 @@ pub enum Command {
     Train(TrainArgs),
     /// Correct a split's depth predictions with its sparse LiDAR by GDC (resumable, parallel).
     Gdc(GdcArgs),
+    /// Dense metric depth (and point clouds) from images + LiDAR scans with a trained model.
+    Infer(InferArgs),
+    /// Pseudo-LiDAR for 3D detection: depth PNGs and velodyne-frame clouds of a KITTI object split.
+    ExportDetection(ExportDetectionArgs),
     /// Run the whole pipeline on a built-in synthetic drive and write images and metrics.
     Demo(DemoArgs),
 }
@@ -517,6 +521,157 @@ pub struct GdcArgs {
     /// Redo frames whose output exists (default: skip them, so an interrupted run resumes).
     #[arg(long)]
     pub overwrite: bool,
+}
+
+/// Camera of a KITTI frame.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum CameraArg {
+    /// Camera 02 (left colour).
+    L,
+    /// Camera 03 (right colour).
+    R,
+}
+
+/// Frame of the PLY points.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum PlyFrameArg {
+    /// Velodyne: x forward, y left, z up.
+    Velodyne,
+    /// Rectified camera 0.
+    Rect,
+    /// The rectified frame of the image's own camera.
+    Camera,
+}
+
+/// Model-side inference settings shared by `infer` and `export-detection`.
+#[derive(Debug, Args, Clone)]
+pub struct PredictArgs {
+    /// A checkpoint folder (ours, or an official `.pth` folder); its metadata fixes the
+    /// preprocessing (resolution, PDR, LiDAR alignment, metric scale).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Sub-sample dense scans to the checkpoint's training beams (e.g. 64 → 4) before use.
+    #[arg(long, conflicts_with = "rows")]
+    pub sample: bool,
+    /// Sub-sample to these angular-grid rows instead (e.g. `2,7,12,16`).
+    #[arg(long, value_delimiter = ',')]
+    pub rows: Option<Vec<usize>>,
+    /// Correct the depth with the frame's LiDAR by GDC (slower, more accurate near the beams).
+    #[arg(long)]
+    pub gdc: bool,
+    /// Scale the network depth by median(LiDAR)/median(prediction) instead of the checkpoint's
+    /// metres per unit (for cameras unlike the training camera).
+    #[arg(long)]
+    pub lidar_scale: bool,
+    /// Use a stage-2 checkpoint's stage-1 depth, not its RefineNet output.
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Accept images whose size differs from the calibration's.
+    #[arg(long)]
+    pub no_size_check: bool,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch threads (0 = libtorch's default; 1 is fastest on a busy machine).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Drop cloud points deeper than this (m).
+    #[arg(long)]
+    pub max_depth: Option<f32>,
+    /// Keep every n-th pixel in the clouds.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+}
+
+/// `infer` arguments: frames from a KITTI raw split, or one image + scan + calibration.
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// Model and inference settings.
+    #[command(flatten)]
+    pub predict: PredictArgs,
+    /// KITTI raw root (with `--split`).
+    #[arg(long, requires = "split", conflicts_with = "image")]
+    pub data: Option<PathBuf>,
+    /// Split file of the frames to run.
+    #[arg(long, requires = "data")]
+    pub split: Option<PathBuf>,
+    /// One image (PNG or JPEG), with `--scan` and a calibration.
+    #[arg(long, requires = "scan")]
+    pub image: Option<PathBuf>,
+    /// Its LiDAR scan (KITTI velodyne `.bin`, float32 x, y, z, r).
+    #[arg(long, requires = "image")]
+    pub scan: Option<PathBuf>,
+    /// KITTI raw calibration folder (`calib_cam_to_cam.txt`, `calib_velo_to_cam.txt`).
+    #[arg(long, conflicts_with_all = ["object_calib", "intrinsics"])]
+    pub calib_dir: Option<PathBuf>,
+    /// KITTI object calibration file (P2, R0_rect, Tr_velo_to_cam).
+    #[arg(long, conflicts_with = "intrinsics")]
+    pub object_calib: Option<PathBuf>,
+    /// Pinhole intrinsics `fx,fy,cx,cy` in pixels (with `--extrinsic`).
+    #[arg(long, value_delimiter = ',', requires = "extrinsic")]
+    pub intrinsics: Option<Vec<f64>>,
+    /// Text file with the 3×4 or 4×4 camera-from-velodyne transform (12 or 16 numbers).
+    #[arg(long)]
+    pub extrinsic: Option<PathBuf>,
+    /// Camera of `--calib-dir` / `--object-calib`.
+    #[arg(long, value_enum, default_value_t = CameraArg::L)]
+    pub camera: CameraArg,
+    /// Output folder (one subfolder per kind).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write KITTI depth PNG16 (metres × 256) into `depth_png/`.
+    #[arg(long)]
+    pub png16: bool,
+    /// Write `.npy` float32 depth into `depth_npy/`.
+    #[arg(long)]
+    pub npy: bool,
+    /// Write magma colour maps into `depth_color/`.
+    #[arg(long)]
+    pub color: bool,
+    /// Write PLY point clouds (image-coloured) into `cloud_ply/`.
+    #[arg(long)]
+    pub ply: bool,
+    /// Frame of the PLY points.
+    #[arg(long, value_enum, default_value_t = PlyFrameArg::Velodyne)]
+    pub ply_frame: PlyFrameArg,
+    /// Write velodyne-frame KITTI `.bin` clouds into `cloud_bin/`.
+    #[arg(long)]
+    pub bin: bool,
+    /// Frames prepared ahead of the network.
+    #[arg(long, default_value_t = 2)]
+    pub prefetch: usize,
+}
+
+/// `export-detection` arguments.
+#[derive(Debug, Args)]
+pub struct ExportDetectionArgs {
+    /// Model and inference settings.
+    #[command(flatten)]
+    pub predict: PredictArgs,
+    /// KITTI object root (holding `training/` and `testing/`).
+    #[arg(long)]
+    pub kitti_object: PathBuf,
+    /// Which half.
+    #[arg(long, value_enum, default_value_t = ObjectSplitArg::Training)]
+    pub object_split: ObjectSplitArg,
+    /// Frame ids, e.g. `0-99` or `3,7,12` (default: every frame with an image).
+    #[arg(long)]
+    pub ids: Option<String>,
+    /// Keep cloud points at most this high above the velodyne (Pseudo-LiDAR keeps < 1 m).
+    #[arg(long, default_value_t = 1.0)]
+    pub max_height: f32,
+    /// Output root: `<out>/<split>/depth/%06d.png`, `<out>/<split>/pseudo-lidar_velodyne/%06d.bin`.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Half of the KITTI object dataset.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum ObjectSplitArg {
+    /// `training/`.
+    Training,
+    /// `testing/`.
+    Testing,
 }
 
 /// `bench` arguments.

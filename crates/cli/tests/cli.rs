@@ -202,3 +202,440 @@ fn bad_inputs_fail_with_the_file_named() {
         "{err}"
     );
 }
+
+/// The `step_NNNNNNNN` checkpoint folders of a run.
+fn checkpoints(run: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("step_"))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+#[test]
+fn train_resume_and_evaluate_a_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("kitti");
+    ok(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--frames",
+        "10",
+        "--seed",
+        "5",
+        "--width",
+        "384",
+        "--height",
+        "128",
+    ]);
+    let splits = data.join("splits/synth");
+    let run = tmp.path().join("run");
+
+    // The effective configuration round-trips through TOML and is accepted back.
+    let config = tmp.path().join("run.toml");
+    let toml = ok(&[
+        "train",
+        "--data",
+        s(&data),
+        "--split",
+        s(&splits.join("train_files.txt")),
+        "--val-split",
+        s(&splits.join("val_files.txt")),
+        "--out",
+        s(&run),
+        "--size",
+        "192x64",
+        "--batch-size",
+        "2",
+        "--max-steps",
+        "2",
+        "--threads",
+        "1",
+        "--checkpoint-every",
+        "2",
+        "--val-every",
+        "2",
+        "--val-gt",
+        "synth",
+        "--print-config",
+    ]);
+    assert!(toml.contains("input_hw = [64, 192]"), "{toml}");
+    std::fs::write(&config, &toml).unwrap();
+    assert!(
+        checkpoints(&run).is_empty(),
+        "--print-config must not train"
+    );
+
+    ok(&["train", "--config", s(&config)]);
+    assert_eq!(checkpoints(&run), ["step_00000002"]);
+    assert!(run.join("log.csv").is_file());
+    assert!(run.join("loss_curve.png").is_file());
+
+    // Resuming continues from step 2 to step 4 and keeps the first checkpoint.
+    ok(&[
+        "train",
+        "--config",
+        s(&config),
+        "--resume",
+        "--max-steps",
+        "4",
+    ]);
+    let after = checkpoints(&run);
+    assert!(
+        after.first().map(String::as_str) == Some("step_00000002")
+            && after.last().map(String::as_str) == Some("step_00000004"),
+        "{after:?}"
+    );
+
+    let model = run.join("checkpoints/step_00000004");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["step"], 4);
+    assert_eq!(meta["input_hw"], serde_json::json!([64, 192]));
+    assert_eq!(meta["preprocessing"]["metres_per_unit"], 26.0);
+
+    let json = tmp.path().join("eval.json");
+    let images = tmp.path().join("images");
+    let table = ok(&[
+        "eval",
+        "--model",
+        s(&model),
+        "--data",
+        s(&data),
+        "--split",
+        s(&splits.join("test_files.txt")),
+        "--gt-source",
+        "synth",
+        "--gdc",
+        "--threads",
+        "1",
+        "--json",
+        s(&json),
+        "--images",
+        s(&images),
+        "--num-images",
+        "1",
+    ]);
+    assert!(table.contains("network + GDC"), "{table}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    let test_frames = std::fs::read_to_string(splits.join("test_files.txt"))
+        .unwrap()
+        .lines()
+        .count();
+    for row in rows {
+        for protocol in ["median_gt", "metric", "median_lidar"] {
+            let p = &row[protocol];
+            assert_eq!(p["images"], test_frames as u64, "{row}");
+            let abs_rel = p["mean"]["abs_rel"].as_f64().unwrap();
+            assert!(abs_rel.is_finite() && abs_rel > 0.0, "{row}");
+        }
+    }
+    // GDC pulls the barely trained network's metric depth towards the LiDAR.
+    let metric_abs_rel = |i: usize| rows[i]["metric"]["mean"]["abs_rel"].as_f64().unwrap();
+    assert!(
+        metric_abs_rel(1) < metric_abs_rel(0),
+        "GDC did not reduce the metric AbsRel: {report}"
+    );
+    for name in [
+        "000000_rgb.png",
+        "000000_net_depth.png",
+        "000000_net_error.png",
+        "000000_net_gdc_depth.png",
+        "000000_gt.png",
+    ] {
+        assert!(images.join(name).is_file(), "missing image {name}");
+    }
+    infer_with(&model, &data, &splits, tmp.path());
+}
+
+/// Runs `infer` with the trained model of `train_resume_and_evaluate_a_model` over the test split
+/// and on one image + scan with plain intrinsics; checks the files agree with each other.
+fn infer_with(model: &Path, data: &Path, splits: &Path, tmp: &Path) {
+    let out = tmp.join("infer");
+    let msg = ok(&[
+        "infer",
+        "--model",
+        s(model),
+        "--data",
+        s(data),
+        "--split",
+        s(&splits.join("test_files.txt")),
+        "--sample",
+        "--threads",
+        "1",
+        "--png16",
+        "--npy",
+        "--bin",
+        "--color",
+        "--out",
+        s(&out),
+    ]);
+    assert!(msg.contains("network"), "no stage timings: {msg}");
+    let test_frames = fd_kitti::split::read_split(&splits.join("test_files.txt")).unwrap();
+    let npys: Vec<_> = std::fs::read_dir(out.join("depth_npy"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(npys.len(), test_frames.frames().count());
+    for npy in &npys {
+        let stem = npy.file_stem().unwrap().to_str().unwrap();
+        let exact = fd_kitti::depth_io::read_depth(npy).unwrap();
+        let png =
+            fd_kitti::depth_io::read_depth(&out.join(format!("depth_png/{stem}.png"))).unwrap();
+        assert_eq!(exact.size(), png.size());
+        for (&a, &b) in exact.as_slice().iter().zip(png.as_slice()) {
+            if a > 0.0 && a < 255.0 {
+                assert!(
+                    (a - b).abs() <= 0.5 / 256.0 + 1e-6,
+                    "{stem}: {a} vs PNG {b}"
+                );
+            }
+        }
+        assert!(out.join(format!("cloud_bin/{stem}.bin")).is_file());
+        assert!(out.join(format!("depth_color/{stem}.png")).is_file());
+    }
+
+    // One image + scan with plain intrinsics and an extrinsic file: the same depth as through
+    // the KITTI calibration files it was taken from.
+    let first = test_frames.frames().next().unwrap().clone();
+    let raw = fd_kitti::KittiRaw::new(data);
+    let calib = raw.calibration(first.drive.date()).unwrap();
+    let cam = calib.camera(fd_kitti::Camera::Left).unwrap();
+    let p = cam.p_rect;
+    let m = calib.image_from_velo(fd_kitti::Camera::Left).unwrap();
+    // P = K·[I | K⁻¹·p₃] for KITTI's rectified cameras, so cam_from_velo = K⁻¹·(P·rect·velo).
+    let (fx, fy, cx, cy) = (p[(0, 0)], p[(1, 1)], p[(0, 2)], p[(1, 2)]);
+    let mut rows = Vec::new();
+    for r in 0..3 {
+        let row: Vec<f64> = (0..4)
+            .map(|c| match r {
+                0 => (m[(0, c)] - cx * m[(2, c)]) / fx,
+                1 => (m[(1, c)] - cy * m[(2, c)]) / fy,
+                _ => m[(2, c)],
+            })
+            .collect();
+        rows.push(
+            row.iter()
+                .map(|v| format!("{v:.17e}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+        );
+    }
+    let ext = tmp.join("extrinsic.txt");
+    std::fs::write(&ext, rows.join("\n")).unwrap();
+    let drive_dir = raw.drive_dir(&first.drive);
+    let image = drive_dir.join(format!("image_02/data/{:010}.png", first.frame));
+    let scan = drive_dir.join(format!("velodyne_points/data/{:010}.bin", first.frame));
+    let single = tmp.join("single");
+    ok(&[
+        "infer",
+        "--model",
+        s(model),
+        "--image",
+        s(&image),
+        "--scan",
+        s(&scan),
+        "--intrinsics",
+        &format!("{fx},{fy},{cx},{cy}"),
+        "--extrinsic",
+        s(&ext),
+        "--sample",
+        "--threads",
+        "1",
+        "--npy",
+        "--out",
+        s(&single),
+    ]);
+    let one =
+        fd_kitti::depth_io::read_depth(&single.join(format!("depth_npy/{:010}.npy", first.frame)))
+            .unwrap();
+    let name = format!("{}_{:010}_l", first.drive.name(), first.frame);
+    let via_split =
+        fd_kitti::depth_io::read_depth(&out.join(format!("depth_npy/{name}.npy"))).unwrap();
+    assert_eq!(one.size(), via_split.size());
+    // Mean, not max: float rounding of the composed matrix may move a LiDAR point by a pixel.
+    let mean_rel = one
+        .as_slice()
+        .iter()
+        .zip(via_split.as_slice())
+        .map(|(a, b)| f64::from(((a - b) / b.max(1e-3)).abs()))
+        .sum::<f64>()
+        / one.as_slice().len() as f64;
+    assert!(
+        mean_rel < 1e-3,
+        "pinhole vs KITTI calibration: mean relative difference {mean_rel}"
+    );
+
+    // An image that does not match the calibration's size is refused, naming the image.
+    let small = tmp.join("small.png");
+    image::RgbImage::new(100, 50).save(&small).unwrap();
+    let res = fusiondepth(&[
+        "infer",
+        "--model",
+        s(model),
+        "--image",
+        s(&small),
+        "--scan",
+        s(&scan),
+        "--calib-dir",
+        s(&data.join(first.drive.date())),
+        "--out",
+        s(&tmp.join("bad")),
+    ]);
+    assert_eq!(res.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("small.png"), "{err}");
+}
+
+#[test]
+fn train_and_eval_reject_bad_configurations() {
+    let tmp = tempfile::tempdir().unwrap();
+    let config = tmp.path().join("bad.toml");
+    std::fs::write(&config, "seed = 1\nlearning_rate = 0.1\n").unwrap();
+    let out = fusiondepth(&["train", "--config", s(&config)]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.toml") && err.contains("learning_rate"),
+        "{err}"
+    );
+
+    let missing = tmp.path().join("no_model");
+    let out = fusiondepth(&[
+        "eval",
+        "--model",
+        s(&missing),
+        "--data",
+        s(tmp.path()),
+        "--split",
+        s(&config),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no_model"), "{err}");
+}
+
+#[test]
+fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("kitti");
+    ok(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--frames",
+        "10",
+        "--seed",
+        "4",
+        "--width",
+        "416",
+        "--height",
+        "128",
+    ]);
+    let split = data.join("splits/synth/test_files.txt");
+    let frames: Vec<_> = fd_kitti::split::read_split(&split)
+        .unwrap()
+        .frames()
+        .cloned()
+        .collect();
+    assert!(frames.len() >= 2);
+    let drive_dir = data.join("2011_09_26/2011_09_26_drive_0001_sync");
+    let gt = |f: &fd_kitti::FrameRef| {
+        fd_kitti::depth_io::read_depth_npy(
+            &drive_dir
+                .join("gt/depth_02")
+                .join(format!("{:010}.npy", f.frame)),
+        )
+        .unwrap()
+    };
+    // The typical monocular error: right structure, wrong scale (GT × 1.25); frame 1's at half
+    // resolution (the LiDAR is then projected with the camera scaled to it).
+    const SCALE: f32 = 1.25;
+    let pred = tmp.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    for (i, f) in frames.iter().enumerate() {
+        let mut d = gt(f).scaled(SCALE);
+        if i == 1 {
+            let s = d.size();
+            let half = fd_geom::ImageSize::new(s.width / 2, s.height / 2);
+            d = fd_geom::DepthMap::from_vec(half, vec![12.0; half.area()]).unwrap();
+        }
+        fd_kitti::depth_io::write_depth_npy(&pred.join(format!("{i:06}.npy")), &d).unwrap();
+    }
+    let out = tmp.path().join("gdc");
+    let args = [
+        "gdc",
+        "--data",
+        s(&data),
+        "--split",
+        s(&split),
+        "--pred",
+        s(&pred),
+        "--out",
+        s(&out),
+        "--png",
+    ];
+    let msg = ok(&args);
+    assert!(
+        msg.contains(&format!("{} frames corrected", frames.len())),
+        "{msg}"
+    );
+    // GDC only touches pixels near the LiDAR's pitch band; those it changed must have moved
+    // towards the GT, and there must be a fair number of them.
+    let f0 = &frames[0];
+    let gt0 = gt(f0);
+    let corrected = fd_kitti::depth_io::read_depth(&out.join("000000.npy")).unwrap();
+    let (mut before, mut after, mut n, mut with_gt) = (0.0f64, 0.0f64, 0usize, 0usize);
+    for (&c, &g) in corrected.as_slice().iter().zip(gt0.as_slice()) {
+        if g > 1.0 && g < 80.0 {
+            with_gt += 1;
+            if c != g * SCALE {
+                before += f64::from((g * SCALE - g).abs() / g);
+                after += f64::from((c - g).abs() / g);
+                n += 1;
+            }
+        }
+    }
+    assert!(n * 20 > with_gt, "GDC changed only {n} of {with_gt} pixels");
+    assert!(
+        after < 0.5 * before,
+        "GDC did not move the depth towards the LiDAR: AbsRel {:.3} -> {:.3} on {n} pixels",
+        before / n as f64,
+        after / n as f64
+    );
+    let half = fd_kitti::depth_io::read_depth(&out.join("000001.npy")).unwrap();
+    assert_eq!(half.size().width, gt(&frames[1]).size().width / 2);
+    assert!(out.join("000000.png").is_file());
+
+    // A second run skips every finished frame.
+    let msg = ok(&args);
+    assert!(
+        msg.contains(&format!(
+            "0 frames corrected, {} already done",
+            frames.len()
+        )),
+        "{msg}"
+    );
+
+    // A truncated prediction fails that frame by name; the others are still written.
+    std::fs::remove_dir_all(&out).unwrap();
+    let bad = pred.join("000000.npy");
+    let bytes = std::fs::read(&bad).unwrap();
+    std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
+    let res = fusiondepth(&args);
+    assert_eq!(res.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("000000.npy"), "{err}");
+    assert!(out.join("000001.npy").is_file());
+    assert!(!out.join("000000.npy").exists());
+}

@@ -114,8 +114,8 @@ pub(crate) fn correct_frame(
         depth: DepthKind::CameraZ,
         ..ProjectionOptions::default()
     };
-    let lidar = project_velodyne_scaled(&cloud, &image_from_velo, sx, sy, size, &opts)?
-        .to_depth_map();
+    let lidar =
+        project_velodyne_scaled(&cloud, &image_from_velo, sx, sy, size, &opts)?.to_depth_map();
     // The P of the resized image under the same centre mapping as the projection
     // (x' = (x + 0.5)·s − 0.5), so GDC lifts each pixel along the ray its LiDAR point came from.
     let mut p = cam.p_rect;

@@ -6,6 +6,7 @@ mod eval;
 mod eval_model;
 mod export_gt;
 mod gdc;
+mod infer;
 mod pdr;
 mod project;
 mod sparsify;
@@ -31,6 +32,8 @@ pub fn run(command: Command) -> Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
         Command::Gdc(a) => gdc::run(a),
+        Command::Infer(a) => infer::run(a),
+        Command::ExportDetection(a) => infer::run_detection(a),
         Command::Demo(a) => demo::run(a),
     }
 }
