@@ -4,7 +4,8 @@
 //! and kill-and-resume of the stage-2 trainer.
 //!
 //! Step counts can be raised for a longer look:
-//! `FD_REFINE_S1_STEPS=300 FD_REFINE_S2_STEPS=300 cargo test -p fd-train --release --test refine -- --nocapture`.
+//! `FD_REFINE_S1_STEPS=120 FD_REFINE_S2_STEPS=300 cargo test -p fd-train --test refine -- --nocapture`;
+//! the ignored test runs 120 + 300 steps and checks that the RefineNet beats stage 1.
 
 mod common;
 
@@ -344,20 +345,21 @@ fn gdc_teacher_and_refinenet_distillation_on_a_synthetic_drive() {
 }
 
 #[test]
-#[ignore = "minutes on 2 CPU cores: cargo test -p fd-train --release --test refine -- --ignored"]
+#[ignore = "about 10 minutes on 2 CPU cores: cargo test -p fd-train --test refine -- --ignored"]
 fn longer_stage2_beats_stage1_on_a_synthetic_drive() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let f = scenario(120, 100);
+    let f = scenario(120, 300);
     eprintln!(
-        "AbsRel stage 1 {:.4} → GDC {:.4} → RefineNet {:.4}",
-        f.stage1.0, f.gdc.0, f.refine.0
+        "stage 1 {:.4} / {:.3} m → GDC {:.4} / {:.3} m → RefineNet {:.4} / {:.3} m (AbsRel / RMSE)",
+        f.stage1.0, f.stage1.1, f.gdc.0, f.gdc.1, f.refine.0, f.refine.1
     );
-    assert!(f.gdc.0 < f.stage1.0);
+    assert!(f.gdc.0 < f.stage1.0 && f.gdc.1 < f.stage1.1);
+    // Measured: AbsRel 0.2609 → 0.2567, RMSE 6.66 → 6.29 m (the AbsRel margin is small).
     assert!(
-        f.refine.0 < f.stage1.0,
-        "RefineNet {} vs stage 1 {}",
-        f.refine.0,
-        f.stage1.0
+        f.refine.0 < f.stage1.0 && f.refine.1 < f.stage1.1,
+        "RefineNet {:?} vs stage 1 {:?}",
+        f.refine,
+        f.stage1
     );
 }
 
