@@ -9,6 +9,7 @@
 pub mod atomic;
 pub mod calib;
 pub mod colormap;
+pub mod completion;
 pub mod depth_io;
 pub mod error;
 pub mod image_io;
