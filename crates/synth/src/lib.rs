@@ -21,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod completion;
 pub mod config;
 mod geometry;
 mod noise;
