@@ -310,3 +310,48 @@ fn bad_requests_and_damaged_layouts_give_clear_errors() {
     let w = CropWindow::bottom_centre(d.size, CROP).unwrap();
     assert_eq!(w, again.crop);
 }
+
+/// The default options on a drive of KITTI's native size: the real 1216×352 crop (left 13,
+/// top 23). Slow on a small machine, so opt-in.
+#[test]
+#[ignore = "renders a 1242x375 drive; run with --ignored"]
+fn kitti_size_drive_gets_the_benchmark_crop() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig {
+        frames: 8,
+        seed: 3,
+        ..SynthConfig::default()
+    };
+    let t = std::time::Instant::now();
+    let d = generate_drive(&cfg, &tmp.path().join("raw"), &|_, _| {}).unwrap();
+    let gen_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let l = write_completion_layout(
+        &d,
+        &tmp.path().join("completion"),
+        &CompletionLayoutOptions::for_drive(&d),
+        &|_, _| {},
+    )
+    .unwrap();
+    eprintln!(
+        "generate {gen_s:.1} s, layout {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    assert_eq!((l.crop.left, l.crop.top), (13, 23));
+    let ds = l.dataset();
+    let f = &l.selection[0];
+    let s = ds
+        .read_sample(f, Some(fd_kitti::completion::KITTI_CROP))
+        .unwrap();
+    let p = Calibration::load_dir(&d.date_dir)
+        .unwrap()
+        .camera(f.frame_ref().unwrap().camera)
+        .unwrap()
+        .p_rect;
+    assert_eq!(s.k[(0, 2)], p[(0, 2)] - 13.0);
+    assert_eq!(s.k[(1, 2)], p[(1, 2)] - 23.0);
+    let submission = SubmissionWriter::new(tmp.path().join("submission"));
+    for f in &l.test {
+        submission.write(f, &ds.read_sparse(f).unwrap()).unwrap();
+    }
+}
