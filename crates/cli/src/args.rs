@@ -37,6 +37,8 @@ pub enum Command {
     Train(TrainArgs),
     /// Correct a split's depth predictions with its sparse LiDAR by GDC (resumable, parallel).
     Gdc(GdcArgs),
+    /// Train stage 2: the RefineNet distilled from the GDC teacher on top of frozen stage-1 nets.
+    Refine(RefineArgs),
     /// Dense metric depth (and point clouds) from images + LiDAR scans with a trained model.
     Infer(InferArgs),
     /// Pseudo-LiDAR for 3D detection: depth PNGs and velodyne-frame clouds of a KITTI object split.
@@ -491,8 +493,18 @@ pub struct GdcArgs {
     pub split: SplitArgs,
     /// Folder of predictions `<index:06>.npy|png` in split order (any resolution: the LiDAR is
     /// projected with the camera scaled to it).
+    #[arg(long, required_unless_present = "model", conflicts_with = "model")]
+    pub pred: Option<PathBuf>,
+    /// Instead of prediction files: run this stage-1 checkpoint on every frame and write the
+    /// stage-2 teacher ("enhanced depth") cache, `<out>/<date>/<drive>/image_0X/%010d.npy`.
     #[arg(long)]
-    pub pred: PathBuf,
+    pub model: Option<PathBuf>,
+    /// `cpu`, `cuda` or `cuda:N` (with `--model`).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// libtorch threads (with `--model`; 0 = libtorch's default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
     /// What the predictions hold.
     #[arg(long, value_enum, default_value_t = PredKind::Depth)]
     pub pred_kind: PredKind,
@@ -672,6 +684,70 @@ pub enum ObjectSplitArg {
     Training,
     /// `testing/`.
     Testing,
+}
+
+/// `refine` arguments. A config file (`--config stage2.toml` or `.json`, the fields of
+/// fd-train's `RefineRunConfig`) sets everything; the flags override it.
+#[derive(Debug, Args)]
+pub struct RefineArgs {
+    /// Run configuration, TOML or JSON (by extension). Unknown keys are errors.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The stage-1 checkpoint whose networks are frozen (its preprocessing is reused).
+    #[arg(long)]
+    pub stage1: Option<PathBuf>,
+    /// The teacher cache written by `fusiondepth gdc --model <stage1>`.
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// KITTI raw root.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Training split file.
+    #[arg(long)]
+    pub split: Option<PathBuf>,
+    /// Held-out validation split.
+    #[arg(long)]
+    pub val_split: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Samples per step.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override the initial learning rate.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Override the number of epochs.
+    #[arg(long)]
+    pub epochs: Option<u64>,
+    /// Stop after this many optimiser steps in total.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch threads.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Checkpoint every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// Validate every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub val_every: Option<u64>,
+    /// Validation GT.
+    #[arg(long, value_enum)]
+    pub val_gt: Option<GtSourceArg>,
+    /// The reference's exact loss setup (fresh RefineNet, 2 m gate from step 0) instead of the
+    /// default warm start.
+    #[arg(long)]
+    pub official_loss: bool,
+    /// Continue from the newest checkpoint in `--out`.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
 }
 
 /// `bench` arguments.

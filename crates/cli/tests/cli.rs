@@ -356,6 +356,90 @@ fn train_resume_and_evaluate_a_model() {
         assert!(images.join(name).is_file(), "missing image {name}");
     }
     infer_with(&model, &data, &splits, tmp.path());
+    refine_with(&model, &data, &splits, tmp.path());
+}
+
+/// Stage 2 through the CLI: the GDC teacher of the training frames from the stage-1 model
+/// (resumable), a short RefineNet run, and the evaluation of the stage-2 checkpoint.
+fn refine_with(stage1: &Path, data: &Path, splits: &Path, tmp: &Path) {
+    let teacher = tmp.join("teacher");
+    let train_split = splits.join("train_files.txt");
+    let gdc = |extra: &[&str]| {
+        let mut args = vec![
+            "gdc",
+            "--model",
+            s(stage1),
+            "--data",
+            s(data),
+            "--split",
+            s(&train_split),
+            "--out",
+            s(&teacher),
+            "--threads",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        ok(&args)
+    };
+    let n = fd_kitti::split::read_split(&train_split)
+        .unwrap()
+        .frames()
+        .count();
+    let msg = gdc(&[]);
+    assert!(
+        msg.contains(&format!("{n} frames generated, 0 already cached")),
+        "{msg}"
+    );
+    let msg = gdc(&[]);
+    assert!(
+        msg.contains(&format!("0 frames generated, {n} already cached")),
+        "{msg}"
+    );
+
+    let run = tmp.join("stage2");
+    ok(&[
+        "refine",
+        "--stage1",
+        s(stage1),
+        "--teacher",
+        s(&teacher),
+        "--data",
+        s(data),
+        "--split",
+        s(&train_split),
+        "--out",
+        s(&run),
+        "--batch-size",
+        "2",
+        "--max-steps",
+        "2",
+        "--lr",
+        "1e-4",
+        "--threads",
+        "1",
+        "--checkpoint-every",
+        "2",
+    ]);
+    let model = run.join("checkpoints/step_00000002");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["stage"], "stage2", "{meta}");
+    assert_eq!(meta["architecture"]["refine"], true, "{meta}");
+    let table = ok(&[
+        "eval",
+        "--model",
+        s(&model),
+        "--data",
+        s(data),
+        "--split",
+        s(&splits.join("test_files.txt")),
+        "--gt-source",
+        "synth",
+        "--threads",
+        "1",
+    ]);
+    assert!(table.contains("1 m per network unit"), "{table}");
 }
 
 /// Runs `infer` with the trained model of `train_resume_and_evaluate_a_model` over the test split

@@ -120,6 +120,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
             ..RunConfig::default()
         };
         cfg.data.input_hw = [size.height, size.width];
+        // The official pad-and-pool map needs a network at least half the native size; the
+        // small CPU network places the LiDAR with the image resize instead.
+        cfg.data.lidar_alignment = fd_geom::LidarAlignment::Aligned;
         // A short run: batch 4 at twice the official rate, one schedule step for the whole run.
         cfg.optim.batch_size = 4;
         cfg.optim.lr = Some(2e-4);

@@ -20,21 +20,24 @@ use std::path::Path;
 
 /// The data pipeline settings a checkpoint was trained with (no augmentation).
 pub(crate) fn data_config_for(meta: &CheckpointMeta) -> DataConfig {
-    let p = &meta.preprocessing;
-    DataConfig {
-        input_hw: meta.input_hw,
-        beams: p.beams.clone(),
-        lidar_alignment: p.lidar_alignment,
-        pdr_mode: p.pdr_mode,
-        pdr_window: Some(p.pdr_window),
-        ..DataConfig::default()
-    }
+    fd_train::teacher::data_config_for(meta, &DataConfig::default())
 }
 
 /// Loads a checkpoint folder (ours or official) for inference.
 pub(crate) fn load_model(dir: &Path, device: &str) -> Result<(FusionModel, CheckpointMeta)> {
     let device = fd_nn::parse_device(device)?;
     FusionModel::load_any(dir, device).with_context(|| format!("loading model {}", dir.display()))
+}
+
+/// Whether the model's depth comes from its RefineNet (a stage-2 checkpoint, depth in metres),
+/// and metres per network depth unit.
+pub(crate) fn depth_units(model: &FusionModel, meta: &CheckpointMeta) -> (bool, f32) {
+    let refined = meta.stage == fd_nn::checkpoint::Stage::Stage2 && model.nets.refine.is_some();
+    if refined {
+        (true, 1.0)
+    } else {
+        (false, meta.preprocessing.metres_per_unit as f32)
+    }
 }
 
 /// Per-estimator accumulators under the three protocols.
@@ -183,7 +186,7 @@ pub(crate) fn evaluate_model(
     opts: &ModelEvalOptions,
 ) -> Result<Vec<ProtocolRows>> {
     let data_cfg = data_config_for(meta);
-    let units = meta.preprocessing.metres_per_unit as f32;
+    let (refined, units) = depth_units(model, meta);
     let sampler = BeamSampler::new(data_cfg.beams.clone())?;
     let gt_source = super::train::gt_source(opts.gt_source);
     let gdc_params = opts.gdc.then(|| match data_cfg.beams {
@@ -202,7 +205,11 @@ pub(crate) fn evaluate_model(
         let id = super::frame_label(f);
         let r = (|| -> Result<()> {
             let frame = load_eval_frame(raw, f, &data_cfg, &sampler)?;
-            let disp = predict_disparity(&model.nets, &frame, device)?;
+            let disp = if refined {
+                fd_train::refine::predict_refined_disparity(&model.nets, &frame, &data_cfg, device)?
+            } else {
+                predict_disparity(&model.nets, &frame, device)?
+            };
             let gt = read_gt(raw, f, gt_source, frame.native_size)?;
             let pred = native_depth_m(&disp, frame.native_size, units)?;
             let ratio = rows[0].push(&id, &pred, &gt, &frame.lidar_native_m)?;
@@ -258,7 +265,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let (model, meta) = load_model(model_dir, &args.device)?;
     let device = fd_nn::parse_device(&args.device)?;
-    let units = meta.preprocessing.metres_per_unit;
+    let (_, units) = depth_units(&model, &meta);
     let raw = KittiRaw::new(data);
     let split = fd_kitti::split::read_split(split_path)?;
     let frames: Vec<FrameRef> = split.frames().cloned().collect();

@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use fd_geom::projection::{project_velodyne_scaled, DepthKind, ProjectionOptions};
 use fd_geom::sparsify::BeamSampler;
 use fd_kitti::FrameRef;
+use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -28,6 +29,12 @@ fn finished(path: &Path) -> bool {
 
 /// Runs the command.
 pub fn run(args: GdcArgs) -> Result<()> {
+    if args.model.is_some() {
+        return run_teacher(&args);
+    }
+    let Some(pred_dir) = &args.pred else {
+        anyhow::bail!("give --pred DIR (prediction files) or --model CKPT (stage-1 teacher)");
+    };
     let (raw, split) = open_split(&args.split)?;
     let frames: Vec<FrameRef> = split.frames().cloned().collect();
     std::fs::create_dir_all(&args.out)
@@ -49,7 +56,7 @@ pub fn run(args: GdcArgs) -> Result<()> {
             skipped.fetch_add(1, Ordering::Relaxed);
             return Ok(());
         }
-        let pred_path = super::eval::find(&args.pred, &format!("{i:06}"))?;
+        let pred_path = super::eval::find(pred_dir, &format!("{i:06}"))?;
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
         let pred_m = to_depth(pred, args.pred_kind, args.pred_scale)
             .with_context(|| format!("prediction {}", pred_path.display()))?;
@@ -73,6 +80,72 @@ pub fn run(args: GdcArgs) -> Result<()> {
         iterations.into_inner() as f64 / done.max(1) as f64
     );
     result
+}
+
+/// `gdc --model`: the stage-2 teacher cache of a split (stage-1 depth → LiDAR median scale → GDC),
+/// resumable, each camera with its own projection.
+fn run_teacher(args: &GdcArgs) -> Result<()> {
+    let Some(model) = &args.model else {
+        anyhow::bail!("--model is required here");
+    };
+    anyhow::ensure!(
+        args.split.data.is_dir(),
+        "data root {} is not a folder",
+        args.split.data.display()
+    );
+    if args.threads > 0 {
+        tch::set_num_threads(args.threads as i32);
+    }
+    let cfg = fd_train::teacher::TeacherConfig {
+        gdc: params(args.params),
+        overwrite: args.overwrite,
+        ..Default::default()
+    };
+    let total = fd_kitti::split::read_split(&args.split.split)?
+        .frames()
+        .count();
+    let pb = crate::progress::bar(total as u64, "frames");
+    let mut failures = Vec::new();
+    let mut progress = |p: &fd_train::teacher::TeacherProgress| {
+        if let fd_train::teacher::TeacherOutcome::Failed(e) = p.outcome {
+            let msg = format!("{}: {e}", super::frame_label(p.frame));
+            pb.println(format!("error: {msg}"));
+            failures.push(msg);
+        }
+        pb.set_position(p.done as u64);
+        ControlFlow::Continue(())
+    };
+    let summary = fd_train::teacher::generate_teacher_for_split(
+        model,
+        &args.split.data,
+        &args.split.split,
+        &args.out,
+        &cfg,
+        fd_nn::parse_device(&args.device)?,
+        &mut progress,
+    )
+    .with_context(|| format!("teacher from {}", model.display()));
+    pb.finish_and_clear();
+    let summary = summary?;
+    println!(
+        "teacher: {} frames generated, {} already cached, {} failed, into {} (network {:.1} s, GDC {:.1} s)",
+        summary.generated,
+        summary.cached,
+        summary.failed.len(),
+        args.out.display(),
+        summary.net_s,
+        summary.gdc_s
+    );
+    anyhow::ensure!(
+        summary.failed.is_empty(),
+        "{} of {total} frames failed; first: {}",
+        summary.failed.len(),
+        failures
+            .first()
+            .or(summary.failed.first())
+            .map_or("?", String::as_str)
+    );
+    Ok(())
 }
 
 /// Prediction file contents as depth in metres.

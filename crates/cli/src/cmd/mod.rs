@@ -9,6 +9,7 @@ mod gdc;
 mod infer;
 mod pdr;
 mod project;
+mod refine;
 mod sparsify;
 mod synth;
 mod train;
@@ -32,6 +33,7 @@ pub fn run(command: Command) -> Result<()> {
         Command::Bench(a) => bench::run(a),
         Command::Train(a) => train::run(a),
         Command::Gdc(a) => gdc::run(a),
+        Command::Refine(a) => refine::run(a),
         Command::Infer(a) => infer::run(a),
         Command::ExportDetection(a) => infer::run_detection(a),
         Command::Demo(a) => demo::run(a),

@@ -165,6 +165,17 @@ pub fn run(args: TrainArgs) -> Result<()> {
 
 /// Trains `cfg` with a progress bar (loss, samples/s, ETA) and prints validation results.
 pub(crate) fn train_with_progress(cfg: &RunConfig) -> Result<TrainSummary> {
+    with_progress(|progress| {
+        fd_train::train(cfg, progress)
+            .with_context(|| format!("training into {}", cfg.out_dir.display()))
+    })
+}
+
+/// Runs a trainer with a progress bar fed by its step reports; validation results and
+/// checkpoints are printed above the bar.
+pub(crate) fn with_progress(
+    run: impl FnOnce(&mut dyn FnMut(&StepReport) -> ControlFlow<()>) -> Result<TrainSummary>,
+) -> Result<TrainSummary> {
     let pb = ProgressBar::new(0);
     pb.set_style(
         ProgressStyle::with_template(
@@ -204,8 +215,7 @@ pub(crate) fn train_with_progress(cfg: &RunConfig) -> Result<TrainSummary> {
         }
         ControlFlow::Continue(())
     };
-    let summary = fd_train::train(cfg, &mut progress)
-        .with_context(|| format!("training into {}", cfg.out_dir.display()));
+    let summary = run(&mut progress);
     pb.finish_and_clear();
     summary
 }
