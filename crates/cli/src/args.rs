@@ -460,6 +460,9 @@ pub struct TrainArgs {
     /// Validate every N steps (0 = at epoch ends only).
     #[arg(long)]
     pub val_every: Option<u64>,
+    /// Keep only the newest N checkpoints (0 = all; default 3).
+    #[arg(long)]
+    pub keep_checkpoints: Option<usize>,
     /// Validation GT.
     #[arg(long, value_enum)]
     pub val_gt: Option<GtSourceArg>,

@@ -165,6 +165,9 @@ pub struct RunConfig {
     pub resume: bool,
     /// libtorch intra-op threads (0 = libtorch's default).
     pub torch_threads: usize,
+    /// Keep only the newest this many checkpoints (0 = all). Each holds the networks and the
+    /// Adam moments: about 0.5 GB for ResNet-18 stage 1.
+    pub keep_checkpoints: usize,
 }
 
 impl Default for RunConfig {
@@ -187,6 +190,7 @@ impl Default for RunConfig {
             val_gt: GtSource::Velodyne,
             resume: false,
             torch_threads: 0,
+            keep_checkpoints: 3,
         }
     }
 }
@@ -373,7 +377,7 @@ fn save_checkpoint(
         &meta,
         opt,
         &json,
-        0,
+        state.config.keep_checkpoints,
     )
 }
 

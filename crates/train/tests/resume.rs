@@ -31,6 +31,8 @@ fn interrupted_training_resumes_to_the_same_step_and_weights() {
         cfg.model.fusion = Fusion::ImageOnly;
         cfg.model.pose_pdr = false;
         cfg.checkpoint_every = 2;
+        // Every checkpoint stays, so the test can look at each.
+        cfg.keep_checkpoints = 0;
         cfg
     };
     let full_cfg = base("full");

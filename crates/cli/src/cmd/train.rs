@@ -116,6 +116,9 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     if let Some(v) = args.val_every {
         cfg.val_every = v;
     }
+    if let Some(v) = args.keep_checkpoints {
+        cfg.keep_checkpoints = v;
+    }
     if let Some(v) = args.val_gt {
         cfg.val_gt = gt_source(v);
     }
