@@ -21,6 +21,23 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// `fusiondepth synth` into `data`: `frames` frames of `width`×`height`.
+fn synth(data: &Path, frames: u32, seed: u64, width: u32, height: u32) {
+    ok(&[
+        "synth",
+        "--out",
+        s(data),
+        "--frames",
+        &frames.to_string(),
+        "--seed",
+        &seed.to_string(),
+        "--width",
+        &width.to_string(),
+        "--height",
+        &height.to_string(),
+    ]);
+}
+
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
@@ -29,19 +46,7 @@ fn s(p: &Path) -> &str {
 fn pipeline_on_a_synthetic_drive() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("kitti");
-    ok(&[
-        "synth",
-        "--out",
-        s(&data),
-        "--frames",
-        "10",
-        "--seed",
-        "3",
-        "--width",
-        "416",
-        "--height",
-        "128",
-    ]);
+    synth(&data, 10, 3, 416, 128);
     let split = data.join("splits/synth/test_files.txt");
     assert!(split.is_file());
     ok(&["sparsify", "--data", s(&data), "--split", s(&split)]);
@@ -139,17 +144,7 @@ fn pipeline_on_a_synthetic_drive() {
 fn bad_inputs_fail_with_the_file_named() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("kitti");
-    ok(&[
-        "synth",
-        "--out",
-        s(&data),
-        "--frames",
-        "8",
-        "--width",
-        "208",
-        "--height",
-        "64",
-    ]);
+    synth(&data, 8, 0, 208, 64);
     let split = data.join("splits/synth/test_files.txt");
     let line = std::fs::read_to_string(&split).unwrap();
     let frame: u32 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
@@ -221,19 +216,7 @@ fn checkpoints(run: &Path) -> Vec<String> {
 fn train_resume_and_evaluate_a_model() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("kitti");
-    ok(&[
-        "synth",
-        "--out",
-        s(&data),
-        "--frames",
-        "10",
-        "--seed",
-        "5",
-        "--width",
-        "384",
-        "--height",
-        "128",
-    ]);
+    synth(&data, 10, 5, 384, 128);
     let splits = data.join("splits/synth");
     let run = tmp.path().join("run");
 
@@ -613,19 +596,7 @@ fn train_and_eval_reject_bad_configurations() {
 fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("kitti");
-    ok(&[
-        "synth",
-        "--out",
-        s(&data),
-        "--frames",
-        "10",
-        "--seed",
-        "4",
-        "--width",
-        "416",
-        "--height",
-        "128",
-    ]);
+    synth(&data, 10, 4, 416, 128);
     let split = data.join("splits/synth/test_files.txt");
     let frames: Vec<_> = fd_kitti::split::read_split(&split)
         .unwrap()

@@ -5,25 +5,11 @@
 use crate::args::RefineArgs;
 use anyhow::{Context, Result};
 use fd_train::refine::{RefineLossConfig, RefineRunConfig};
-use std::path::Path;
-
-/// Reads a stage-2 configuration: TOML for `.toml`, JSON otherwise.
-fn read_config(path: &Path) -> Result<RefineRunConfig> {
-    let is_toml = path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
-    if !is_toml {
-        return Ok(RefineRunConfig::from_json_file(path)?);
-    }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the run configuration {}", path.display()))?;
-    toml::from_str(&text).with_context(|| format!("{}: invalid run configuration", path.display()))
-}
 
 /// The configuration file (or the defaults) with the flags applied on top.
 fn run_config(args: &RefineArgs) -> Result<RefineRunConfig> {
     let mut cfg = match &args.config {
-        Some(path) => read_config(path)?,
+        Some(path) => super::train::read_config(path)?,
         None => RefineRunConfig::default(),
     };
     let set = |dst: &mut std::path::PathBuf, v: &Option<std::path::PathBuf>| {

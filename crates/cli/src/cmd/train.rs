@@ -11,17 +11,20 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::ops::ControlFlow;
 use std::path::Path;
 
-/// Reads a run configuration: TOML for `.toml`, JSON otherwise.
-pub(crate) fn read_config(path: &Path) -> Result<RunConfig> {
+/// Reads a run configuration (stage 1 or 2): TOML for `.toml`, JSON otherwise; unknown keys
+/// are errors either way.
+pub(crate) fn read_config<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the run configuration {}", path.display()))?;
     let is_toml = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
-    if !is_toml {
-        return Ok(RunConfig::from_json_file(path)?);
-    }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading the run configuration {}", path.display()))?;
-    toml::from_str(&text).with_context(|| format!("{}: invalid run configuration", path.display()))
+    let parsed = if is_toml {
+        toml::from_str(&text).map_err(anyhow::Error::from)
+    } else {
+        serde_json::from_str(&text).map_err(anyhow::Error::from)
+    };
+    parsed.with_context(|| format!("{}: invalid run configuration", path.display()))
 }
 
 /// The fd-nn fusion mode of a flag.
