@@ -304,9 +304,15 @@ pub struct EvalArgs {
     /// Folder of GT maps (`<index:06>.png` or `.npy`, from `export-gt`).
     #[arg(long, requires = "pred", conflicts_with = "model")]
     pub gt: Option<PathBuf>,
-    /// Folder of predictions with the same names (`.png` KITTI depth or `.npy`).
-    #[arg(long, requires = "gt")]
+    /// Folder of predictions with the same names (`.png` KITTI depth or `.npy`); with
+    /// `--completion-root`, PNG16 named like the benchmark's submission files.
+    #[arg(long)]
     pub pred: Option<PathBuf>,
+    /// A KITTI depth-completion root (holding `depth_selection/`): evaluate `--pred` on its
+    /// `val_selection_cropped` GT with the completion metrics (use `--scaling none` for the
+    /// benchmark's metric protocol).
+    #[arg(long, requires = "pred", conflicts_with_all = ["gt", "model"])]
+    pub completion_root: Option<PathBuf>,
     /// A checkpoint folder (ours, or an official `.pth` folder) to evaluate over `--split`.
     #[arg(long, requires_all = ["data", "split"])]
     pub model: Option<PathBuf>,

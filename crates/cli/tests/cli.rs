@@ -694,3 +694,95 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
     assert!(out.join("000001.npy").is_file());
     assert!(!out.join("000000.npy").exists());
 }
+
+#[test]
+fn eval_scores_submission_files_on_a_completion_val_selection() {
+    use fd_kitti::completion::{submission_file_name, CompletionSet};
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = fd_synth::generate_drive(
+        &fd_synth::SynthConfig {
+            frames: 10,
+            seed: 2,
+            width: 320,
+            height: 96,
+            ..fd_synth::SynthConfig::default()
+        },
+        &tmp.path().join("kitti"),
+        &|_, _| (),
+    )
+    .unwrap();
+    // GT (and GT × 1.1) within the metrics' 80 m clamp, so only quantisation is left.
+    let opts = fd_synth::completion::CompletionLayoutOptions {
+        gt_max_depth_m: 70.0,
+        ..fd_synth::completion::CompletionLayoutOptions::for_drive(&drive)
+            .with_crop(fd_geom::ImageSize::new(300, 80))
+    };
+    let layout = fd_synth::completion::write_completion_layout(
+        &drive,
+        &tmp.path().join("completion"),
+        &opts,
+        &|_, _| (),
+    )
+    .unwrap();
+    let dataset = layout.dataset();
+    let frames = dataset.frames(CompletionSet::ValSelection).unwrap();
+    assert!(!frames.is_empty());
+    // Submissions: the GT itself, and the GT 10 % too far.
+    let write = |dir: &Path, factor: f32| {
+        for f in &frames {
+            let gt = dataset.read_gt(f).unwrap();
+            fd_kitti::depth_io::write_depth_png(
+                &dir.join(submission_file_name(f)),
+                &gt.scaled(factor),
+            )
+            .unwrap();
+        }
+    };
+    let (exact, far) = (tmp.path().join("exact"), tmp.path().join("far"));
+    write(&exact, 1.0);
+    write(&far, 1.1);
+    let rmse_mm = |pred: &Path, scaling: &str| {
+        let json = tmp.path().join("m.json");
+        ok(&[
+            "eval",
+            "--completion-root",
+            s(&layout.root),
+            "--pred",
+            s(pred),
+            "--scaling",
+            scaling,
+            "--json",
+            s(&json),
+        ]);
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(v["summary"]["images"], frames.len() as u64, "{v}");
+        v["summary"]["mean"]["rmse_mm"].as_f64().unwrap()
+    };
+    let exact_mm = rmse_mm(&exact, "none");
+    let far_mm = rmse_mm(&far, "none");
+    let far_scaled_mm = rmse_mm(&far, "median");
+    // 1/256 m quantisation bounds the exact error; 10 % is metres; median scaling undoes it.
+    assert!(exact_mm < 3.0, "exact submission RMSE {exact_mm} mm");
+    assert!(
+        far_mm > 100.0 * exact_mm.max(1.0),
+        "10 % too far: RMSE {far_mm} mm"
+    );
+    assert!(
+        far_scaled_mm < 0.1 * far_mm,
+        "median scaling left {far_scaled_mm} mm"
+    );
+
+    // A missing submission file is named.
+    std::fs::remove_file(exact.join(submission_file_name(&frames[0]))).unwrap();
+    let res = fusiondepth(&[
+        "eval",
+        "--completion-root",
+        s(&layout.root),
+        "--pred",
+        s(&exact),
+    ]);
+    assert_eq!(res.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains(&submission_file_name(&frames[0])), "{err}");
+}

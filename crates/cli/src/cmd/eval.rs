@@ -89,6 +89,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.model.is_some() {
         return super::eval_model::run(&args);
     }
+    if let (Some(root), Some(pred_dir)) = (&args.completion_root, &args.pred) {
+        return run_val_selection(&args, root, pred_dir);
+    }
     let (Some(gt_dir), Some(pred_dir)) = (&args.gt, &args.pred) else {
         anyhow::bail!("give either --gt and --pred (files) or --model, --data and --split");
     };
@@ -171,6 +174,61 @@ pub fn run(args: EvalArgs) -> Result<()> {
     } else {
         report(&eigen_acc, eigen_cfg, "eigen")?
     };
+    println!("{table}");
+    if let Some(path) = &args.json {
+        fd_kitti::atomic::write_bytes_atomic(path, json.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Completion metrics of submission-named predictions on a completion root's val selection.
+fn run_val_selection(args: &EvalArgs, root: &Path, pred_dir: &Path) -> Result<()> {
+    use fd_kitti::completion::{submission_file_name, CompletionDataset, CompletionSet};
+    let dataset = CompletionDataset::selection_only(root);
+    let frames = dataset.frames(CompletionSet::ValSelection)?;
+    anyhow::ensure!(
+        !frames.is_empty(),
+        "{}: the val selection has no frames",
+        root.display()
+    );
+    let cfg = CompletionConfig {
+        median_scaling: args.scaling == ScalingArg::Median,
+        ..Default::default()
+    };
+    anyhow::ensure!(
+        args.scaling != ScalingArg::Lidar,
+        "completion evaluation supports --scaling median or none"
+    );
+    if let Some(dir) = &args.images {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut acc = MetricsAccumulator::<CompletionMetrics>::new();
+    let pb = crate::progress::bar(frames.len() as u64, "images");
+    for (i, f) in frames.iter().enumerate() {
+        let gt = dataset.read_gt(f)?;
+        let pred_path = pred_dir.join(submission_file_name(f));
+        let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
+        anyhow::ensure!(
+            pred.size() == gt.size(),
+            "{}: prediction is {}x{}, the GT of {f} is {}x{}",
+            pred_path.display(),
+            pred.size().width,
+            pred.size().height,
+            gt.size().width,
+            gt.size().height
+        );
+        let e = completion_metrics(&pred, &gt, &cfg)
+            .with_context(|| format!("evaluating {}", pred_path.display()))?;
+        if let Some(dir) = &args.images {
+            if i < args.num_images {
+                write_images(dir, &format!("{i:06}"), &pred.scaled(e.ratio), &gt)?;
+            }
+        }
+        acc.push(f.to_string(), e);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let (table, json) = report(&acc, cfg, "val_selection_cropped")?;
     println!("{table}");
     if let Some(path) = &args.json {
         fd_kitti::atomic::write_bytes_atomic(path, json.as_bytes())?;
