@@ -44,15 +44,14 @@ use crate::adam::Adam;
 use crate::batch::TrainBatch;
 use crate::data::{collate, epoch_batches, intrinsics_at, DataConfig, TrainDataset, TrainSample};
 use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
-use crate::losses::{
-    lidar_si_loss, stage1_losses, CommonInputs, LidarLoss, LossConfig, LossTerms, ScaleInputs,
-};
+use crate::losses::{lidar_si_loss, stage1_losses, LidarLoss, LossConfig, LossTerms};
+use crate::stage1::{loss_inputs, synthesise_views};
 use crate::teacher::{data_config_for, teacher_path, Stage1Model};
 use crate::trainer::{
     append_line, latest_checkpoint, select_val_frames, write_checkpoint, LossLog, OptimConfig,
     StepReport, TrainSummary, OPTIMIZER_FILE, STATE_FILE,
 };
-use crate::warp::{warp, GridConvention};
+use crate::warp::GridConvention;
 use crate::TrainError;
 
 /// How the frozen stage-1 pose translations are used with the refined (metric) depth.
@@ -395,26 +394,8 @@ pub fn stage2_forward(
     };
     let poses = frozen_poses(nets, batch, scale)?;
     let disp = &refined.out.disp;
-    let depth_m: PerScale<Tensor> =
-        std::array::from_fn(|s| depth_from_disp(&resize_bilinear(&disp[s], h, w)));
-    let warped: PerScale<[Tensor; 2]> = std::array::from_fn(|s| {
-        [
-            (&batch.color.prev, &poses.prev.src_from_cur),
-            (&batch.color.next, &poses.next.src_from_cur),
-        ]
-        .map(|(src, t)| warp(src, &depth_m[s], &batch.k[0], &batch.inv_k[0], t, grid))
-    });
-    let scales: [ScaleInputs; 4] = std::array::from_fn(|s| ScaleInputs {
-        disp: &disp[s],
-        depth: &depth_m[s],
-        color_s: &batch.color_pyramid[s],
-        warped: [&warped[s][0], &warped[s][1]],
-    });
-    let common = CommonInputs {
-        target: &batch.color.cur,
-        sources: [&batch.color.prev, &batch.color.next],
-        lidar_div100: &batch.lidar_div100,
-    };
+    let (depth_m, warped) = synthesise_views(batch, disp, &poses, grid);
+    let (common, scales) = loss_inputs(batch, disp, &depth_m, &warped);
     let photo_cfg = LossConfig {
         lidar: LidarLoss::Off,
         ..loss.photometric.clone()

@@ -57,18 +57,49 @@ pub fn stage1_forward(
         .pose_pdr
         .then_some([&batch.pdr.prev, &batch.pdr.cur, &batch.pdr.next]);
     let poses = predict_poses(pose_net, batch.color_aug.as_array(), pdr, train);
-    let [h, w] = batch.hw();
     let disp = fwd.out.disp;
+    let (depth, warped) = synthesise_views(batch, &disp, &poses, grid);
+    let (common, scales) = loss_inputs(batch, &disp, &depth, &warped);
+    let (terms, min_index0) = stage1_losses(&common, &scales, loss);
+    Ok(Stage1Output {
+        disp,
+        depth,
+        poses,
+        warped,
+        terms,
+        min_index0,
+    })
+}
+
+/// Depth at scale 0 from each scale's upsampled disparity (network units, or metres when the
+/// disparity is of metric depth), and frames −1, +1 warped into frame 0 with it, per scale.
+pub(crate) fn synthesise_views(
+    batch: &TrainBatch,
+    disp: &PerScale<Tensor>,
+    poses: &SourcePoses,
+    grid: GridConvention,
+) -> (PerScale<Tensor>, PerScale<[Tensor; 2]>) {
+    let [h, w] = batch.hw();
     let depth: PerScale<Tensor> =
         std::array::from_fn(|s| depth_from_disp(&resize_bilinear(&disp[s], h, w)));
-    let warped: PerScale<[Tensor; 2]> = std::array::from_fn(|s| {
+    let warped = std::array::from_fn(|s| {
         [
             (&batch.color.prev, &poses.prev.src_from_cur),
             (&batch.color.next, &poses.next.src_from_cur),
         ]
         .map(|(src, t)| warp(src, &depth[s], &batch.k[0], &batch.inv_k[0], t, grid))
     });
-    let scales: [ScaleInputs; 4] = std::array::from_fn(|s| ScaleInputs {
+    (depth, warped)
+}
+
+/// The photometric/smoothness loss inputs of a batch and its synthesised views.
+pub(crate) fn loss_inputs<'a>(
+    batch: &'a TrainBatch,
+    disp: &'a PerScale<Tensor>,
+    depth: &'a PerScale<Tensor>,
+    warped: &'a PerScale<[Tensor; 2]>,
+) -> (CommonInputs<'a>, [ScaleInputs<'a>; 4]) {
+    let scales = std::array::from_fn(|s| ScaleInputs {
         disp: &disp[s],
         depth: &depth[s],
         color_s: &batch.color_pyramid[s],
@@ -79,15 +110,7 @@ pub fn stage1_forward(
         sources: [&batch.color.prev, &batch.color.next],
         lidar_div100: &batch.lidar_div100,
     };
-    let (terms, min_index0) = stage1_losses(&common, &scales, loss);
-    Ok(Stage1Output {
-        disp,
-        depth,
-        poses,
-        warped,
-        terms,
-        min_index0,
-    })
+    (common, scales)
 }
 
 /// `PoseNet::predict_t` without its in-place feature sum (`f += pdr_f4` modifies the ReLU output
