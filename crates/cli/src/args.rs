@@ -399,10 +399,9 @@ pub enum LidarLossArg {
     Off,
 }
 
-/// `train` arguments. A config file (`--config run.toml` or `.json`, the fields of fd-train's
-/// `RunConfig`) sets everything; the flags override it.
+/// Flags shared by `train` and `refine`: they override the run configuration file.
 #[derive(Debug, Args)]
-pub struct TrainArgs {
+pub struct RunFlags {
     /// Run configuration, TOML or JSON (by extension). Unknown keys are errors.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -415,12 +414,9 @@ pub struct TrainArgs {
     /// Held-out validation split (never the test split).
     #[arg(long)]
     pub val_split: Option<PathBuf>,
-    /// Output folder: checkpoints/, train_log.csv, val_log.jsonl, loss_curve.png.
+    /// Output folder: checkpoints/, log.csv, val.jsonl, loss_curve.png.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Network input `WxH` (multiples of 32; official 640x192).
-    #[arg(long)]
-    pub size: Option<String>,
     /// Samples per step (the schedule follows it: epochs 136//bs, lr 1e-4·bs/8).
     #[arg(long)]
     pub batch_size: Option<usize>,
@@ -433,6 +429,42 @@ pub struct TrainArgs {
     /// Stop after this many optimiser steps in total.
     #[arg(long)]
     pub max_steps: Option<u64>,
+    /// `cpu`, `cuda` or `cuda:N`.
+    #[arg(long)]
+    pub device: Option<String>,
+    /// libtorch threads (0 = libtorch's default; 1 on a busy machine).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Checkpoint every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// Validate every N steps (0 = at epoch ends only).
+    #[arg(long)]
+    pub val_every: Option<u64>,
+    /// Keep only the newest N checkpoints (0 = all; default 3).
+    #[arg(long)]
+    pub keep_checkpoints: Option<usize>,
+    /// Validation GT.
+    #[arg(long, value_enum)]
+    pub val_gt: Option<GtSourceArg>,
+    /// Continue from the newest checkpoint in `--out`.
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// `train` arguments. A config file (`--config run.toml` or `.json`, the fields of fd-train's
+/// `RunConfig`) sets everything; the flags override it.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Configuration file and the flags shared with `refine`.
+    #[command(flatten)]
+    pub run: RunFlags,
+    /// Network input `WxH` (multiples of 32; official 640x192).
+    #[arg(long)]
+    pub size: Option<String>,
     /// Fusion mode.
     #[arg(long, value_enum)]
     pub fusion: Option<FusionArg>,
@@ -451,36 +483,12 @@ pub struct TrainArgs {
     /// torchvision ImageNet ResNet `.pth` to initialise the encoders from.
     #[arg(long)]
     pub imagenet: Option<PathBuf>,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long)]
-    pub device: Option<String>,
-    /// libtorch threads (0 = libtorch's default; 1 on a busy machine).
-    #[arg(long)]
-    pub threads: Option<usize>,
     /// Data-loading worker threads.
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Checkpoint every N steps (0 = at epoch ends only).
-    #[arg(long)]
-    pub checkpoint_every: Option<u64>,
-    /// Validate every N steps (0 = at epoch ends only).
-    #[arg(long)]
-    pub val_every: Option<u64>,
-    /// Keep only the newest N checkpoints (0 = all; default 3).
-    #[arg(long)]
-    pub keep_checkpoints: Option<usize>,
-    /// Validation GT.
-    #[arg(long, value_enum)]
-    pub val_gt: Option<GtSourceArg>,
     /// Seed of weights, data order and augmentation.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Continue from the newest checkpoint in `--out`.
-    #[arg(long)]
-    pub resume: bool,
-    /// Print the effective configuration as TOML and exit.
-    #[arg(long)]
-    pub print_config: bool,
 }
 
 /// GDC parameter set.
@@ -699,64 +707,19 @@ pub enum ObjectSplitArg {
 /// fd-train's `RefineRunConfig`) sets everything; the flags override it.
 #[derive(Debug, Args)]
 pub struct RefineArgs {
-    /// Run configuration, TOML or JSON (by extension). Unknown keys are errors.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    /// Configuration file and the flags shared with `train`.
+    #[command(flatten)]
+    pub run: RunFlags,
     /// The stage-1 checkpoint whose networks are frozen (its preprocessing is reused).
     #[arg(long)]
     pub stage1: Option<PathBuf>,
     /// The teacher cache written by `fusiondepth gdc --model <stage1>`.
     #[arg(long)]
     pub teacher: Option<PathBuf>,
-    /// KITTI raw root.
-    #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// Training split file.
-    #[arg(long)]
-    pub split: Option<PathBuf>,
-    /// Held-out validation split.
-    #[arg(long)]
-    pub val_split: Option<PathBuf>,
-    /// Output folder.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Samples per step.
-    #[arg(long)]
-    pub batch_size: Option<usize>,
-    /// Override the initial learning rate.
-    #[arg(long)]
-    pub lr: Option<f64>,
-    /// Override the number of epochs.
-    #[arg(long)]
-    pub epochs: Option<u64>,
-    /// Stop after this many optimiser steps in total.
-    #[arg(long)]
-    pub max_steps: Option<u64>,
-    /// `cpu`, `cuda` or `cuda:N`.
-    #[arg(long)]
-    pub device: Option<String>,
-    /// libtorch threads.
-    #[arg(long)]
-    pub threads: Option<usize>,
-    /// Checkpoint every N steps (0 = at epoch ends only).
-    #[arg(long)]
-    pub checkpoint_every: Option<u64>,
-    /// Validate every N steps (0 = at epoch ends only).
-    #[arg(long)]
-    pub val_every: Option<u64>,
-    /// Validation GT.
-    #[arg(long, value_enum)]
-    pub val_gt: Option<GtSourceArg>,
     /// The reference's exact loss setup (fresh RefineNet, 2 m gate from step 0) instead of the
     /// default warm start.
     #[arg(long)]
     pub official_loss: bool,
-    /// Continue from the newest checkpoint in `--out`.
-    #[arg(long)]
-    pub resume: bool,
-    /// Print the effective configuration as TOML and exit.
-    #[arg(long)]
-    pub print_config: bool,
 }
 
 /// `bench` arguments.

@@ -8,61 +8,27 @@ use fd_train::refine::{RefineLossConfig, RefineRunConfig};
 
 /// The configuration file (or the defaults) with the flags applied on top.
 fn run_config(args: &RefineArgs) -> Result<RefineRunConfig> {
-    let mut cfg = match &args.config {
+    let mut cfg: RefineRunConfig = match &args.run.config {
         Some(path) => super::train::read_config(path)?,
         None => RefineRunConfig::default(),
     };
-    let set = |dst: &mut std::path::PathBuf, v: &Option<std::path::PathBuf>| {
-        if let Some(v) = v {
-            *dst = v.clone();
-        }
-    };
-    set(&mut cfg.stage1_checkpoint, &args.stage1);
-    set(&mut cfg.teacher_dir, &args.teacher);
-    set(&mut cfg.data_dir, &args.data);
-    set(&mut cfg.train_split, &args.split);
-    set(&mut cfg.out_dir, &args.out);
-    if let Some(v) = &args.val_split {
-        cfg.val_split = Some(v.clone());
+    super::train::apply_run_flags!(cfg, args.run);
+    if let Some(v) = &args.stage1 {
+        cfg.stage1_checkpoint = v.clone();
     }
-    if let Some(v) = args.batch_size {
-        cfg.optim.batch_size = v;
-    }
-    if let Some(v) = args.lr {
-        cfg.optim.lr = Some(v);
-    }
-    if let Some(v) = args.epochs {
-        cfg.optim.epochs = Some(v);
-    }
-    if let Some(v) = args.max_steps {
-        cfg.optim.max_steps = Some(v);
-    }
-    if let Some(v) = &args.device {
-        cfg.device = v.clone();
-    }
-    if let Some(v) = args.threads {
-        cfg.torch_threads = v;
-    }
-    if let Some(v) = args.checkpoint_every {
-        cfg.checkpoint_every = v;
-    }
-    if let Some(v) = args.val_every {
-        cfg.val_every = v;
-    }
-    if let Some(v) = args.val_gt {
-        cfg.val_gt = super::train::gt_source(v);
+    if let Some(v) = &args.teacher {
+        cfg.teacher_dir = v.clone();
     }
     if args.official_loss {
         cfg.loss = RefineLossConfig::official();
     }
-    cfg.resume |= args.resume;
     Ok(cfg)
 }
 
 /// Runs the command.
 pub fn run(args: RefineArgs) -> Result<()> {
     let cfg = run_config(&args)?;
-    if args.print_config {
+    if args.run.print_config {
         print!(
             "{}",
             toml::to_string(&cfg).context("formatting the configuration")?

@@ -46,39 +46,68 @@ pub(crate) fn gt_source(arg: GtSourceArg) -> GtSource {
     }
 }
 
+/// Applies the [`crate::args::RunFlags`] `$flags` to `$cfg`, a `RunConfig` or a
+/// `RefineRunConfig` (their shared fields have the same names and types).
+macro_rules! apply_run_flags {
+    ($cfg:expr, $flags:expr) => {{
+        let (cfg, f) = (&mut $cfg, &$flags);
+        if let Some(v) = &f.data {
+            cfg.data_dir = v.clone();
+        }
+        if let Some(v) = &f.split {
+            cfg.train_split = v.clone();
+        }
+        if let Some(v) = &f.val_split {
+            cfg.val_split = Some(v.clone());
+        }
+        if let Some(v) = &f.out {
+            cfg.out_dir = v.clone();
+        }
+        if let Some(v) = f.batch_size {
+            cfg.optim.batch_size = v;
+        }
+        if let Some(v) = f.epochs {
+            cfg.optim.epochs = Some(v);
+        }
+        if let Some(v) = f.lr {
+            cfg.optim.lr = Some(v);
+        }
+        if let Some(v) = f.max_steps {
+            cfg.optim.max_steps = Some(v);
+        }
+        if let Some(v) = &f.device {
+            cfg.device = v.clone();
+        }
+        if let Some(v) = f.threads {
+            cfg.torch_threads = v;
+        }
+        if let Some(v) = f.checkpoint_every {
+            cfg.checkpoint_every = v;
+        }
+        if let Some(v) = f.val_every {
+            cfg.val_every = v;
+        }
+        if let Some(v) = f.keep_checkpoints {
+            cfg.keep_checkpoints = v;
+        }
+        if let Some(v) = f.val_gt {
+            cfg.val_gt = $crate::cmd::train::gt_source(v);
+        }
+        cfg.resume |= f.resume;
+    }};
+}
+pub(crate) use apply_run_flags;
+
 /// The configuration file (or the official defaults) with the flags applied on top.
 pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
-    let mut cfg = match &args.config {
+    let mut cfg: RunConfig = match &args.run.config {
         Some(path) => read_config(path)?,
         None => RunConfig::default(),
     };
-    if let Some(v) = &args.data {
-        cfg.data_dir = v.clone();
-    }
-    if let Some(v) = &args.split {
-        cfg.train_split = v.clone();
-    }
-    if let Some(v) = &args.val_split {
-        cfg.val_split = Some(v.clone());
-    }
-    if let Some(v) = &args.out {
-        cfg.out_dir = v.clone();
-    }
+    apply_run_flags!(cfg, args.run);
     if let Some(size) = &args.size {
         let s = crate::args::parse_size(size)?;
         cfg.data.input_hw = [s.height, s.width];
-    }
-    if let Some(v) = args.batch_size {
-        cfg.optim.batch_size = v;
-    }
-    if let Some(v) = args.epochs {
-        cfg.optim.epochs = Some(v);
-    }
-    if let Some(v) = args.lr {
-        cfg.optim.lr = Some(v);
-    }
-    if let Some(v) = args.max_steps {
-        cfg.optim.max_steps = Some(v);
     }
     if let Some(v) = args.fusion {
         cfg.model.fusion = fusion(v);
@@ -104,38 +133,19 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     if let Some(v) = &args.imagenet {
         cfg.model.imagenet = Some(v.clone());
     }
-    if let Some(v) = &args.device {
-        cfg.device = v.clone();
-    }
-    if let Some(v) = args.threads {
-        cfg.torch_threads = v;
-    }
     if let Some(v) = args.workers {
         cfg.data.workers = v;
-    }
-    if let Some(v) = args.checkpoint_every {
-        cfg.checkpoint_every = v;
-    }
-    if let Some(v) = args.val_every {
-        cfg.val_every = v;
-    }
-    if let Some(v) = args.keep_checkpoints {
-        cfg.keep_checkpoints = v;
-    }
-    if let Some(v) = args.val_gt {
-        cfg.val_gt = gt_source(v);
     }
     if let Some(v) = args.seed {
         cfg.seed = v;
     }
-    cfg.resume |= args.resume;
     Ok(cfg)
 }
 
 /// Runs the command.
 pub fn run(args: TrainArgs) -> Result<()> {
     let cfg = run_config(&args)?;
-    if args.print_config {
+    if args.run.print_config {
         print!(
             "{}",
             toml::to_string(&cfg).context("formatting the configuration")?
