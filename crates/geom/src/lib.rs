@@ -26,8 +26,8 @@ pub use cloud::{PointCloud, VeloPoint};
 pub use depth_map::{DepthMap, ImageSize};
 pub use error::GeomError;
 pub use lidar_map::{
-    lidar_map, max_pool_2x2, pad, pad_and_pool, pad_offsets, LidarAlignment, LidarMapOptions,
-    PadOffsets, NET_SIZE,
+    lidar_map, lidar_map_from_sparse, max_pool_2x2, pad, pad_and_pool, pad_offsets, rescale_sparse,
+    LidarAlignment, LidarMapOptions, PadOffsets, NET_SIZE,
 };
 pub use pdr::{pdr, Pdr, PdrBuilder, PdrMode, PdrWindow};
 pub use projection::{

@@ -183,6 +183,55 @@ pub fn pad_and_pool(native: &SparseDepth, net_size: ImageSize) -> Result<SparseD
     Ok(max_pool_2x2(&pad(native, padded)?))
 }
 
+/// Moves every pixel of a sparse map onto a resized grid of `out_size` the way an image resize
+/// maps pixel centres (edges map to edges): 0-based centre `x` goes to
+/// `round_half_even((x + 0.5)·s − 0.5)` per axis; several pixels landing on one keep the
+/// **nearest** depth. This is [`project_velodyne_scaled`] for points sitting on the pixel
+/// centres, so it is independent of the pixel convention the map was projected with.
+pub fn rescale_sparse(native: &SparseDepth, out_size: ImageSize) -> Result<SparseDepth, GeomError> {
+    if native.size.area() == 0 || out_size.area() == 0 || out_size.area() > u32::MAX as usize {
+        return Err(GeomError::InvalidParameter(format!(
+            "rescaling a sparse map from {} to {out_size}: empty or oversized grid",
+            native.size
+        )));
+    }
+    let su = out_size.width as f64 / native.size.width as f64;
+    let sv = out_size.height as f64 / native.size.height as f64;
+    let map = |x: usize, s: f64, n: usize| -> usize {
+        let y = ((x as f64 + 0.5) * s - 0.5).round_ties_even();
+        // Centres map inside [-0.5, n - 0.5], so clamping only catches the rounding at the edges.
+        y.clamp(0.0, (n - 1) as f64) as usize
+    };
+    let candidates = native
+        .pixels
+        .iter()
+        .filter(|p| p.row < native.size.height && p.col < native.size.width)
+        .map(|p| {
+            let row = map(p.row, sv, out_size.height);
+            let col = map(p.col, su, out_size.width);
+            ((row * out_size.width + col) as u32, p.depth)
+        })
+        .collect();
+    Ok(SparseDepth::from_candidates(out_size, candidates, false))
+}
+
+/// The network-resolution LiDAR map of an already projected native sparse map, e.g. a KITTI
+/// depth-completion `velodyne_raw` PNG (the full scan projected by the devkit): Pad pads and
+/// pools exactly as [`lidar_map`] does after projecting, Aligned uses [`rescale_sparse`].
+/// `flip` mirrors the result for a flipped sample.
+pub fn lidar_map_from_sparse(
+    native: &SparseDepth,
+    net_size: ImageSize,
+    alignment: LidarAlignment,
+    flip: bool,
+) -> Result<SparseDepth, GeomError> {
+    let map = match alignment {
+        LidarAlignment::Pad => pad_and_pool(native, net_size)?,
+        LidarAlignment::Aligned => rescale_sparse(native, net_size)?,
+    };
+    Ok(if flip { map.flipped_lr() } else { map })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,6 +333,98 @@ mod tests {
             padded.pixels.iter().any(|p| (p.row, p.col) == (97, 320)),
             "{padded:?}"
         );
+    }
+
+    #[test]
+    fn sparse_maps_follow_the_same_placement_as_projected_scans() {
+        let native = SparseDepth {
+            size: ImageSize::new(1242, 375),
+            pixels: vec![
+                px(0, 0, 5.0),
+                px(186, 620, 9.0),
+                px(186, 621, 4.0),
+                px(374, 1241, 7.0),
+            ],
+        };
+        // Pad mode is the same function the scan path ends in.
+        let pad = lidar_map_from_sparse(&native, NET_SIZE, LidarAlignment::Pad, false).unwrap();
+        assert_eq!(pad, pad_and_pool(&native, NET_SIZE).unwrap());
+        // Aligned: centre 620 → 620.5·640/1242 − 0.5 = 319.24 → 319, 621 → 319.75 → 320;
+        // row 186 → 186.5·192/375 − 0.5 = 94.99 → 95; the corners stay corners.
+        let al = lidar_map_from_sparse(&native, NET_SIZE, LidarAlignment::Aligned, false).unwrap();
+        assert_eq!(
+            al.pixels,
+            vec![
+                px(0, 0, 5.0),
+                px(95, 319, 9.0),
+                px(95, 320, 4.0),
+                px(191, 639, 7.0)
+            ]
+        );
+        // Halving merges neighbours, and the nearest depth wins.
+        let half = rescale_sparse(&native, ImageSize::new(621, 188)).unwrap();
+        // 620 → 309.75 → 310, 621 → 310.25 → 310: one pixel, depth 4 (nearer than 9).
+        assert!(half.pixels.contains(&px(93, 310, 4.0)), "{half:?}");
+        assert_eq!(half.len(), 3);
+        // Scale 1 is the identity.
+        assert_eq!(rescale_sparse(&native, native.size).unwrap(), native);
+        let flipped =
+            lidar_map_from_sparse(&native, NET_SIZE, LidarAlignment::Aligned, true).unwrap();
+        assert_eq!(flipped, al.flipped_lr());
+        assert!(rescale_sparse(&native, ImageSize::new(0, 5)).is_err());
+    }
+
+    #[test]
+    fn aligned_sparse_map_agrees_with_the_aligned_projection_within_a_pixel() {
+        let m = Matrix3x4::new(
+            621.0, -600.0, 0.0, 0.0, //
+            186.0, 0.0, -600.0, 0.0, //
+            1.0, 0.0, 0.0, 0.0,
+        );
+        let native = ImageSize::new(1242, 375);
+        let pts: Vec<[f32; 4]> = (0..200)
+            .map(|i| {
+                let x = 5.0 + (i % 17) as f32;
+                [
+                    x,
+                    (i as f32 * 0.37).sin() * x,
+                    (i as f32 * 0.11).cos() * 0.25 * x,
+                    0.0,
+                ]
+            })
+            .collect();
+        let proj = ProjectionOptions {
+            depth: DepthKind::CameraZ,
+            pixel: PixelConvention::Centered,
+        };
+        let opts = LidarMapOptions {
+            alignment: LidarAlignment::Aligned,
+            projection: proj,
+            ..Default::default()
+        };
+        let mut seen = 0;
+        // Point by point, so collisions cannot hide a misplaced pixel.
+        for pt in pts {
+            let cloud = PointCloud::new(vec![pt]);
+            let direct = lidar_map(&cloud, &m, native, &opts, false).unwrap();
+            let via_native = lidar_map_from_sparse(
+                &crate::projection::project_velodyne(&cloud, &m, native, &proj),
+                NET_SIZE,
+                LidarAlignment::Aligned,
+                false,
+            )
+            .unwrap();
+            assert_eq!(direct.len(), via_native.len(), "{pt:?}");
+            if let (Some(p), Some(q)) = (direct.pixels.first(), via_native.pixels.first()) {
+                seen += 1;
+                assert!(
+                    p.row.abs_diff(q.row) <= 1 && p.col.abs_diff(q.col) <= 1,
+                    "{p:?} {q:?}"
+                );
+                assert_eq!(p.depth, q.depth);
+            }
+        }
+        assert!(seen > 100, "{seen}");
     }
 
     #[test]

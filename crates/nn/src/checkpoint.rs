@@ -603,6 +603,21 @@ pub struct Preprocessing {
     /// key and were all trained with the official term.
     #[serde(default = "official_metres_per_unit")]
     pub metres_per_unit: f64,
+    /// What the LiDAR input was made from (older files: a sub-sampled scan).
+    #[serde(default)]
+    pub lidar_input: LidarInput,
+}
+
+/// What a network's sparse LiDAR input is made from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LidarInput {
+    /// A velodyne scan sub-sampled with [`Preprocessing::beams`] (FusionDepth's 4-beam setting).
+    #[default]
+    SampledScan,
+    /// The whole scan as projected into the image (KITTI depth completion's `velodyne_raw`
+    /// maps); [`Preprocessing::beams`] does not apply.
+    FullScan,
 }
 
 /// The official LiDAR term's scale (reference §7.4).
@@ -620,6 +635,7 @@ impl Default for Preprocessing {
             beams: BeamSelection::default(),
             lidar_alignment: LidarAlignment::default(),
             metres_per_unit: OFFICIAL_METRES_PER_UNIT,
+            lidar_input: LidarInput::SampledScan,
         }
     }
 }
