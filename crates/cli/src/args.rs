@@ -489,6 +489,11 @@ pub struct TrainArgs {
     /// Seed of weights, data order and augmentation.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Depth-completion mode: train on this KITTI depth-completion root's `train` drives (RGB
+    /// and calibration from `--data`, the KITTI raw root), the 1216x352 bottom crop, the full
+    /// projected velodyne (`velodyne_raw`) as the LiDAR input; validate on its val selection.
+    #[arg(long)]
+    pub completion_root: Option<PathBuf>,
 }
 
 /// GDC parameter set.
