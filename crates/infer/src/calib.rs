@@ -128,6 +128,39 @@ impl CameraCalib {
         })
     }
 
+    /// A camera known only by its 3×3 pixel intrinsics `k` for an image of `image_size`, as a
+    /// KITTI depth-completion frame is (its LiDAR comes already projected): `p_rect = [K | 0]`
+    /// and an identity extrinsic, so the "velodyne" frame of point clouds is the camera frame.
+    /// `name` (the intrinsics file) appears in messages.
+    pub fn from_k(k: &Matrix3<f64>, image_size: ImageSize, name: &str) -> Result<Self, InferError> {
+        check_finite(k.as_slice(), name, "the intrinsics")?;
+        if !(k[(0, 0)] > 0.0 && k[(1, 1)] > 0.0) {
+            return Err(InferError::BadCalibration {
+                calib: name.to_owned(),
+                reason: format!(
+                    "focal lengths must be positive (fx = {}, fy = {})",
+                    k[(0, 0)],
+                    k[(1, 1)]
+                ),
+            });
+        }
+        if k[(1, 0)] != 0.0 || k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 || k[(2, 2)] != 1.0 {
+            return Err(InferError::BadCalibration {
+                calib: name.to_owned(),
+                reason: "K must be upper triangular with last row 0 0 1".into(),
+            });
+        }
+        let mut p_rect = Matrix3x4::zeros();
+        p_rect.fixed_view_mut::<3, 3>(0, 0).copy_from(k);
+        Ok(Self {
+            p_rect,
+            rect_from_velo: Matrix4::identity(),
+            image_from_velo: p_rect,
+            image_size: Some(image_size),
+            source: name.to_owned(),
+        })
+    }
+
     /// `(fx, fy, cx, cy)` of `p_rect` in pixels.
     pub fn intrinsics_px(&self) -> [f64; 4] {
         let p = &self.p_rect;

@@ -72,6 +72,26 @@ pub enum InferError {
         /// What is wrong (no points, none in front of the camera, …).
         reason: String,
     },
+    /// A projected sparse depth map whose size differs from its image's.
+    #[error("{sparse}: sparse depth map is {sparse_size} but the image {image} is {image_size}")]
+    SparseSizeMismatch {
+        /// The sparse map (path or frame name).
+        sparse: String,
+        /// Its size.
+        sparse_size: ImageSize,
+        /// The image (path or frame name).
+        image: String,
+        /// The image's size.
+        image_size: ImageSize,
+    },
+    /// A projected sparse depth map holding values that are not depths (NaN, ±∞, negative).
+    #[error("{sparse}: {reason}")]
+    BadSparseMap {
+        /// The sparse map (path or frame name).
+        sparse: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A geometric step failed (sizes, parameters).
     #[error("{frame}: {source}")]
     Geom {

@@ -11,9 +11,12 @@
 //! - [`run_stream`]: a sequence of frames with the model loaded once; reading/preprocessing of
 //!   frame i+1 overlaps the network on frame i; per-frame errors are reported, not fatal.
 //! - [`export_detection`]: pseudo-LiDAR export over a KITTI object layout for 3-D detectors.
+//! - [`completion`]: KITTI depth-completion frames (sparse `velodyne_raw` map + K in,
+//!   [`Predictor::predict_sparse`]) and benchmark submission PNGs ([`CompletionSink`]).
 #![warn(missing_docs)]
 
 pub mod calib;
+pub mod completion;
 pub mod detection;
 mod error;
 pub mod output;
@@ -26,14 +29,20 @@ use std::time::Duration;
 use serde::Serialize;
 
 pub use calib::CameraCalib;
+pub use completion::{completion_frame_name, CompletionSink};
 pub use detection::{export_detection, DetectionExport};
 pub use error::InferError;
 pub use output::{CloudOptions, FrameWriter, OutputOptions, WrittenFiles};
 pub use predictor::{
     BeamMode, DepthScale, GdcSummary, Prediction, Predictor, PredictorOptions, RefineIntrinsics,
 };
-pub use preprocess::{FrameInput, PreparedFrame, PreprocessConfig, Preprocessor, ResizeFilter};
-pub use stream::{run_stream, FrameFiles, FrameReport, FrameSource, StreamOptions, StreamSummary};
+pub use preprocess::{
+    FrameInput, PreparedFrame, PreprocessConfig, Preprocessor, ResizeFilter, SparseFrameInput,
+};
+pub use stream::{
+    load_completion_frame, run_stream, run_stream_to, FrameFiles, FrameReport, FrameSource,
+    LoadedFrame, PredictionSink, StreamOptions, StreamSummary,
+};
 
 /// Wall-clock time of each stage of one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]

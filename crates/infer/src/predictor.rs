@@ -22,13 +22,13 @@ use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
 use fd_nn::layers::resize_bilinear;
 use fd_nn::nets::DepthInput;
 use fd_nn::refine::{refine_maps, RatioWindow};
-use fd_nn::{CheckpointMeta, Fusion, FusionModel, PerScale};
+use fd_nn::{CheckpointMeta, Fusion, FusionModel, LidarInput, PerScale};
 use tch::{Device, Kind, Tensor};
 
 use crate::preprocess::GDC_LIDAR_PROJECTION;
 use crate::{
     CameraCalib, FrameInput, InferError, PreparedFrame, PreprocessConfig, Preprocessor,
-    ResizeFilter, StageTimings,
+    ResizeFilter, SparseFrameInput, StageTimings,
 };
 
 /// Which LiDAR points feed the network.
@@ -38,6 +38,8 @@ pub enum BeamMode {
     #[default]
     AsIs,
     /// Sub-sampled with the checkpoint's training selection (e.g. 64 → 4 beams, as in training).
+    /// A checkpoint trained on the full projected scan ([`fd_nn::LidarInput::FullScan`], e.g. a
+    /// depth-completion model) is fed the scan as given instead: its beams do not apply.
     Checkpoint,
     /// Sub-sampled with this selection.
     Select(BeamSelection),
@@ -283,7 +285,10 @@ impl Predictor {
         });
         let beams = match &opts.beams {
             BeamMode::AsIs => None,
-            BeamMode::Checkpoint => Some(meta.preprocessing.beams.clone()),
+            BeamMode::Checkpoint => match meta.preprocessing.lidar_input {
+                LidarInput::SampledScan => Some(meta.preprocessing.beams.clone()),
+                LidarInput::FullScan => None,
+            },
             BeamMode::Select(s) => Some(s.clone()),
         };
         let pre = Preprocessor::new(PreprocessConfig {
@@ -343,6 +348,19 @@ impl Predictor {
     pub fn prepare(&self, input: FrameInput) -> Result<PreparedFrame, InferError> {
         self.pre
             .prepare(size_policy(input, self.opts.check_image_size))
+    }
+
+    /// Preprocesses a depth-completion frame (see [`Preprocessor::prepare_sparse`]; the
+    /// predictor must not sub-sample beams: [`BeamMode::AsIs`], or [`BeamMode::Checkpoint`] with a
+    /// full-scan checkpoint).
+    pub fn prepare_sparse(&self, input: SparseFrameInput) -> Result<PreparedFrame, InferError> {
+        self.pre.prepare_sparse(input)
+    }
+
+    /// A whole depth-completion frame: preprocessing, network, upsampling, GDC.
+    pub fn predict_sparse(&self, input: SparseFrameInput) -> Result<Prediction, InferError> {
+        let p = self.prepare_sparse(input)?;
+        self.predict_prepared(p)
     }
 
     /// The scaled disparity at network resolution and the metres per unit it is in.

@@ -4,19 +4,26 @@
 //! map at network resolution with the checkpoint's alignment (camera-z depth, devkit pixels), the
 //! PDR from it; plus the native-resolution sparse LiDAR (camera z, pixel-centred, so it is
 //! geometrically consistent with the output depth) for GDC and LiDAR scaling.
+//!
+//! A depth-completion frame ([`SparseFrameInput`], [`Preprocessor::prepare_sparse`]) brings its
+//! LiDAR already projected at the image's size (KITTI's `velodyne_raw` PNG) with a 3×3 K instead
+//! of a scan and an extrinsic: the network map comes from it by the same pad-and-pool (or a
+//! pixel-centre rescale for aligned checkpoints, nearest wins), and it is itself the native map
+//! GDC and LiDAR scaling use.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use fd_geom::{
-    lidar_map, project_velodyne, BeamSampler, BeamSelection, DepthKind, DepthMap, ImageSize,
-    LidarAlignment, LidarMapOptions, PdrBuilder, PdrMode, PdrWindow, PixelConvention, PointCloud,
-    ProjectionOptions,
+    lidar_map, lidar_map_from_sparse, project_velodyne, BeamSampler, BeamSelection, DepthKind,
+    DepthMap, ImageSize, LidarAlignment, LidarMapOptions, PdrBuilder, PdrMode, PdrWindow,
+    PixelConvention, PointCloud, ProjectionOptions, SparseDepth,
 };
 use fd_kitti::image_io::rgb_size;
 use fd_kitti::RgbImage;
 use image::imageops::FilterType;
+use nalgebra::Matrix3;
 use serde::{Deserialize, Serialize};
 
 use crate::{CameraCalib, InferError, StageTimings};
@@ -111,6 +118,66 @@ impl FrameInput {
             || format!("{} (LiDAR scan)", self.name),
             |p| p.display().to_string(),
         )
+    }
+}
+
+/// One depth-completion frame as it comes in: native RGB, the LiDAR already projected into it
+/// (metres, 0 = no value) and the camera's 3×3 K in pixels of that image.
+#[derive(Debug, Clone)]
+pub struct SparseFrameInput {
+    /// Name used in messages and output file names.
+    pub name: String,
+    /// The camera image.
+    pub image: RgbImage,
+    /// The projected LiDAR at the image's size, metres (e.g. a `velodyne_raw` PNG).
+    pub sparse_native_m: DepthMap,
+    /// The pinhole K of `image` (pixels).
+    pub k: Matrix3<f64>,
+    /// Where the image came from (messages), when it was read from a file.
+    pub image_path: Option<PathBuf>,
+    /// Where the sparse map came from (messages), when it was read from a file.
+    pub sparse_path: Option<PathBuf>,
+    /// Where K came from (messages), when it was read from a file.
+    pub intrinsics_path: Option<PathBuf>,
+    /// Time spent reading it (0 for in-memory frames).
+    pub read_time: Duration,
+}
+
+impl SparseFrameInput {
+    /// An in-memory frame.
+    pub fn new(
+        name: impl Into<String>,
+        image: RgbImage,
+        sparse_native_m: DepthMap,
+        k: Matrix3<f64>,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            image,
+            sparse_native_m,
+            k,
+            image_path: None,
+            sparse_path: None,
+            intrinsics_path: None,
+            read_time: Duration::ZERO,
+        }
+    }
+
+    fn label(path: &Option<PathBuf>, name: &str, what: &str) -> String {
+        path.as_ref()
+            .map_or_else(|| format!("{name} ({what})"), |p| p.display().to_string())
+    }
+
+    fn image_label(&self) -> String {
+        Self::label(&self.image_path, &self.name, "image")
+    }
+
+    fn sparse_label(&self) -> String {
+        Self::label(&self.sparse_path, &self.name, "sparse depth")
+    }
+
+    fn intrinsics_label(&self) -> String {
+        Self::label(&self.intrinsics_path, &self.name, "intrinsics")
     }
 }
 
@@ -291,11 +358,7 @@ impl Preprocessor {
         timings.project = t.elapsed();
 
         let t = Instant::now();
-        let mut builder = PdrBuilder::new(self.cfg.pdr_mode, self.cfg.pdr_window)
-            .map_err(|e| InferError::Config(e.to_string()))?;
-        let pdr = builder.build(&div100);
-        let mut pdr_planes = pdr.depth_div100.into_vec();
-        pdr_planes.extend_from_slice(pdr.confidence.as_slice());
+        let pdr_planes = self.pdr_planes(&div100)?;
         timings.pdr = t.elapsed();
 
         Ok(PreparedFrame {
@@ -312,6 +375,101 @@ impl Preprocessor {
             lidar_alignment: alignment,
             timings,
         })
+    }
+
+    /// Prepares a depth-completion frame: checks the sparse map against the image (same size,
+    /// only finite non-negative depths, at least one) and K against the image, resizes the RGB,
+    /// brings the map to network size with [`lidar_map_from_sparse`] and the alignment of
+    /// [`Preprocessor::alignment_for`], builds the PDR. The map is used as given: a preprocessor
+    /// that sub-samples beams refuses it (beams cannot be picked from a projected map).
+    pub fn prepare_sparse(&self, input: SparseFrameInput) -> Result<PreparedFrame, InferError> {
+        let name = input.name.clone();
+        let mut timings = StageTimings {
+            read: input.read_time,
+            ..StageTimings::default()
+        };
+        if let Some(beams) = &self.cfg.beams {
+            return Err(InferError::Config(format!(
+                "{name}: a projected sparse depth map cannot be sub-sampled to the beams {beams:?}; \
+                 use the map as given (BeamMode::AsIs)"
+            )));
+        }
+        let native_size = rgb_size(&input.image);
+        let sparse_size = input.sparse_native_m.size();
+        if sparse_size != native_size {
+            return Err(InferError::SparseSizeMismatch {
+                sparse: input.sparse_label(),
+                sparse_size,
+                image: input.image_label(),
+                image_size: native_size,
+            });
+        }
+        let calib = CameraCalib::from_k(&input.k, native_size, &input.intrinsics_label())?;
+        calib.check_image(native_size, &input.image_label())?;
+
+        let t = Instant::now();
+        let values = input.sparse_native_m.as_slice();
+        if let Some(i) = values.iter().position(|d| !(d.is_finite() && *d >= 0.0)) {
+            let w = sparse_size.width;
+            return Err(InferError::BadSparseMap {
+                sparse: input.sparse_label(),
+                reason: format!(
+                    "pixel (row {}, column {}) holds {}, not a depth (finite, >= 0, 0 = none)",
+                    i / w,
+                    i % w,
+                    values[i]
+                ),
+            });
+        }
+        let native = SparseDepth::from_depth_map(&input.sparse_native_m);
+        if native.is_empty() {
+            return Err(InferError::EmptyScan {
+                scan: input.sparse_label(),
+                reason: format!("the {sparse_size} sparse depth map has no pixel with a depth"),
+            });
+        }
+        // Checking and reading the map count as projection: it replaces projecting a scan.
+        let checked = t.elapsed();
+
+        let t = Instant::now();
+        let color_chw = self.color_planes(&input.image);
+        timings.resize = t.elapsed();
+
+        let t = Instant::now();
+        let alignment = self.alignment_for(native_size);
+        let map = lidar_map_from_sparse(&native, self.net_size(), alignment, false)
+            .map_err(|e| InferError::geom(&name, e))?;
+        let div100 = map.to_depth_map_div100();
+        timings.project = checked + t.elapsed();
+
+        let t = Instant::now();
+        let pdr_planes = self.pdr_planes(&div100)?;
+        timings.pdr = t.elapsed();
+
+        Ok(PreparedFrame {
+            name,
+            native_size,
+            image: input.image,
+            calib: Arc::new(calib),
+            color_chw,
+            pdr: pdr_planes,
+            lidar_div100: div100.into_vec(),
+            lidar_native_m: input.sparse_native_m,
+            lidar_points: native.len(),
+            lidar_pixels_net: map.len(),
+            lidar_alignment: alignment,
+            timings,
+        })
+    }
+
+    /// The PDR of a network-size map (metres/100) as two stacked planes.
+    fn pdr_planes(&self, div100: &DepthMap) -> Result<Vec<f32>, InferError> {
+        let mut builder = PdrBuilder::new(self.cfg.pdr_mode, self.cfg.pdr_window)
+            .map_err(|e| InferError::Config(e.to_string()))?;
+        let pdr = builder.build(div100);
+        let mut planes = pdr.depth_div100.into_vec();
+        planes.extend_from_slice(pdr.confidence.as_slice());
+        Ok(planes)
     }
 }
 

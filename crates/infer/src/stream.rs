@@ -3,6 +3,10 @@
 //! GDC and the writers on frame i; a bounded channel keeps at most `prefetch` frames ahead. A
 //! frame that fails (unreadable file, size mismatch, empty scan, …) is reported by name through
 //! the progress callback and in the summary, and the stream goes on.
+//!
+//! Frames are scans ([`FrameInput`]) or depth-completion frames ([`SparseFrameInput`], from
+//! [`FrameSource::Completion`]); each prediction goes to a [`PredictionSink`] (a [`FrameWriter`],
+//! a [`crate::CompletionSink`], or none).
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;
@@ -10,6 +14,7 @@ use std::sync::mpsc::sync_channel;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use fd_kitti::completion::{CompletionDataset, CompletionFrame};
 use fd_kitti::image_io::read_rgb;
 use fd_kitti::object::KittiObject;
 use fd_kitti::velodyne::read_bin;
@@ -18,7 +23,7 @@ use fd_kitti::{Camera, FrameRef, KittiRaw};
 use crate::predictor::size_policy;
 use crate::{
     CameraCalib, FrameInput, FrameWriter, InferError, Prediction, Predictor, PreparedFrame,
-    StageTimings, WrittenFiles,
+    Preprocessor, SparseFrameInput, StageTimings, WrittenFiles,
 };
 
 /// Where a frame's calibration comes from.
@@ -91,6 +96,62 @@ pub enum FrameSource {
         /// The frame.
         frame: FrameRef,
     },
+    /// A frame of a KITTI depth-completion layout (RGB, `velodyne_raw` sparse depth, K), as
+    /// stored (the cropped sets are already 1216×352); named by
+    /// [`crate::completion::completion_frame_name`] (its submission file's stem).
+    Completion {
+        /// The layout.
+        dataset: CompletionDataset,
+        /// The frame.
+        frame: CompletionFrame,
+    },
+}
+
+/// A frame read from its source: a scan or a depth-completion frame.
+#[derive(Debug, Clone)]
+pub enum LoadedFrame {
+    /// Image + velodyne scan + calibration.
+    Scan(FrameInput),
+    /// Image + projected sparse depth + K.
+    Sparse(SparseFrameInput),
+}
+
+impl LoadedFrame {
+    /// Preprocesses it (scans with the image-size policy `check_size`, see
+    /// [`crate::PredictorOptions::check_image_size`]).
+    pub fn prepare(
+        self,
+        pre: &Preprocessor,
+        check_size: bool,
+    ) -> Result<PreparedFrame, InferError> {
+        match self {
+            LoadedFrame::Scan(input) => pre.prepare(size_policy(input, check_size)),
+            LoadedFrame::Sparse(input) => pre.prepare_sparse(input),
+        }
+    }
+}
+
+/// Reads a completion frame's image, sparse depth and K (the time goes to
+/// [`StageTimings::read`]).
+pub fn load_completion_frame(
+    dataset: &CompletionDataset,
+    frame: &CompletionFrame,
+) -> Result<SparseFrameInput, InferError> {
+    let t = Instant::now();
+    let image_path = dataset.image_path(frame)?;
+    let image = read_rgb(&image_path)?;
+    let sparse = dataset.read_sparse(frame)?;
+    let k = dataset.intrinsics(frame)?;
+    Ok(SparseFrameInput {
+        name: crate::completion::completion_frame_name(frame),
+        image,
+        sparse_native_m: sparse,
+        k,
+        image_path: Some(image_path),
+        sparse_path: Some(dataset.sparse_path(frame)),
+        intrinsics_path: dataset.intrinsics_path(frame),
+        read_time: t.elapsed(),
+    })
 }
 
 /// The output name of a KITTI raw frame: `<date>_drive_NNNN_sync_<frame:010>_<l|r>`.
@@ -136,20 +197,49 @@ impl FrameSource {
             .collect()
     }
 
+    /// Frames of a KITTI depth-completion layout (e.g. `dataset.frames(CompletionSet::Test)?`).
+    pub fn completion(dataset: &CompletionDataset, frames: &[CompletionFrame]) -> Vec<FrameSource> {
+        frames
+            .iter()
+            .map(|f| FrameSource::Completion {
+                dataset: dataset.clone(),
+                frame: f.clone(),
+            })
+            .collect()
+    }
+
     /// The frame's name.
     pub fn name(&self) -> String {
         match self {
             FrameSource::Memory(f) => f.name.clone(),
             FrameSource::Files(f) => f.name.clone(),
             FrameSource::KittiRaw { frame, .. } => raw_frame_name(frame),
+            FrameSource::Completion { frame, .. } => {
+                crate::completion::completion_frame_name(frame)
+            }
         }
     }
 
-    /// Reads it.
+    /// Reads it, whatever kind of frame it is.
+    pub fn load_frame(self) -> Result<LoadedFrame, InferError> {
+        match self {
+            FrameSource::Completion { dataset, frame } => Ok(LoadedFrame::Sparse(
+                load_completion_frame(&dataset, &frame)?,
+            )),
+            other => other.load().map(LoadedFrame::Scan),
+        }
+    }
+
+    /// Reads a scan frame; a depth-completion frame is an error (use
+    /// [`FrameSource::load_frame`]).
     pub fn load(self) -> Result<FrameInput, InferError> {
         match self {
             FrameSource::Memory(f) => Ok(f),
             FrameSource::Files(f) => f.load(),
+            FrameSource::Completion { frame, .. } => Err(InferError::Frame {
+                frame: frame.to_string(),
+                reason: "a depth-completion frame has no scan; read it with load_frame".into(),
+            }),
             FrameSource::KittiRaw { raw, frame } => {
                 let t = Instant::now();
                 let calib = raw.calibration(frame.drive.date())?;
@@ -229,12 +319,37 @@ pub struct StreamSummary {
 
 type Loaded = (usize, String, Result<PreparedFrame, InferError>);
 
+/// Where the predictions of a stream go.
+pub trait PredictionSink {
+    /// Writes one prediction (adding the time to `pred.timings.write`).
+    fn write(&self, pred: &mut Prediction) -> Result<WrittenFiles, InferError>;
+}
+
+impl PredictionSink for FrameWriter {
+    fn write(&self, pred: &mut Prediction) -> Result<WrittenFiles, InferError> {
+        FrameWriter::write(self, pred)
+    }
+}
+
 /// Runs `sources` through `predictor`, writing each prediction with `writer` (if any) and
 /// calling `progress` after every frame (return `ControlFlow::Break` to stop).
 pub fn run_stream(
     predictor: &Predictor,
     sources: Vec<FrameSource>,
     writer: Option<&FrameWriter>,
+    opts: &StreamOptions,
+    progress: &mut dyn FnMut(&FrameReport) -> ControlFlow<()>,
+) -> Result<StreamSummary, InferError> {
+    let sink = writer.map(|w| w as &dyn PredictionSink);
+    run_stream_to(predictor, sources, sink, opts, progress)
+}
+
+/// [`run_stream`] with any [`PredictionSink`] (e.g. a [`crate::CompletionSink`] writing
+/// benchmark submission files).
+pub fn run_stream_to(
+    predictor: &Predictor,
+    sources: Vec<FrameSource>,
+    writer: Option<&dyn PredictionSink>,
     opts: &StreamOptions,
     progress: &mut dyn FnMut(&FrameReport) -> ControlFlow<()>,
 ) -> Result<StreamSummary, InferError> {
@@ -255,8 +370,8 @@ pub fn run_stream(
                 for (index, source) in sources.into_iter().enumerate() {
                     let name = source.name();
                     let prepared = source
-                        .load()
-                        .and_then(|input| pre.prepare(size_policy(input, check_size)));
+                        .load_frame()
+                        .and_then(|input| input.prepare(pre, check_size));
                     // The receiver is gone when the stream was stopped: end quietly.
                     if tx.send((index, name, prepared)).is_err() {
                         return;
