@@ -308,13 +308,14 @@ pub struct EvalArgs {
     /// `--completion-root`, PNG16 named like the benchmark's submission files.
     #[arg(long)]
     pub pred: Option<PathBuf>,
-    /// A KITTI depth-completion root (holding `depth_selection/`): evaluate `--pred` on its
-    /// `val_selection_cropped` GT with the completion metrics (use `--scaling none` for the
-    /// benchmark's metric protocol).
-    #[arg(long, requires = "pred", conflicts_with_all = ["gt", "model"])]
+    /// A KITTI depth-completion root (holding `depth_selection/`): evaluate `--pred` (or
+    /// `--model`'s in-memory predictions) on its `val_selection_cropped` GT with the completion
+    /// metrics (use `--scaling none` for the benchmark's metric protocol).
+    #[arg(long, conflicts_with_all = ["gt", "data", "split"])]
     pub completion_root: Option<PathBuf>,
-    /// A checkpoint folder (ours, or an official `.pth` folder) to evaluate over `--split`.
-    #[arg(long, requires_all = ["data", "split"])]
+    /// A checkpoint folder (ours, or an official `.pth` folder) to evaluate over `--split` (with
+    /// `--data`), or over the val selection of `--completion-root`.
+    #[arg(long, conflicts_with = "pred")]
     pub model: Option<PathBuf>,
     /// KITTI raw root (with `--model`).
     #[arg(long)]
@@ -332,7 +333,8 @@ pub struct EvalArgs {
     /// libtorch threads (0 = libtorch's default).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
-    /// Also evaluate the model's depth after GDC with the frame's sparse LiDAR (with `--model`).
+    /// Also evaluate the model's depth after GDC with the frame's sparse LiDAR (with `--model`;
+    /// with `--completion-root`, the GDC-corrected depth is what is evaluated).
     #[arg(long, requires = "model")]
     pub gdc: bool,
     /// What the predictions hold.
@@ -650,9 +652,28 @@ pub struct InferArgs {
     /// Camera of `--calib-dir` / `--object-calib`.
     #[arg(long, value_enum, default_value_t = CameraArg::L)]
     pub camera: CameraArg,
-    /// Output folder (one subfolder per kind).
+    /// Output folder (one subfolder per kind). With `--completion-root`: the submission PNG16s
+    /// themselves (metres × 256, named as the benchmark expects); for `--set test` this folder's
+    /// files are what one zips and uploads to the KITTI depth-completion server.
     #[arg(long)]
     pub out: PathBuf,
+    /// A KITTI depth-completion root (holding `depth_selection/`): predict every frame of `--set`
+    /// from its RGB, `velodyne_raw` sparse depth and intrinsics file, and write the benchmark's
+    /// submission PNG16s into `--out` (a frame that fails is named and the rest go on).
+    #[arg(
+        long,
+        requires = "set",
+        conflicts_with_all = ["data", "split", "image", "scan", "png16", "npy", "color", "ply", "bin", "sample", "rows"]
+    )]
+    pub completion_root: Option<PathBuf>,
+    /// The completion set to predict: `val_selection` (scored by `eval --completion-root --pred`)
+    /// or `test` (for the benchmark server).
+    #[arg(long, value_enum, requires = "completion_root")]
+    pub set: Option<CompletionSetArg>,
+    /// With `--completion-root`: also write magma colour maps of the predictions into this
+    /// folder (kept out of `--out`, which must hold only the submission files).
+    #[arg(long = "colour", value_name = "DIR", requires = "completion_root")]
+    pub colour_dir: Option<PathBuf>,
     /// Write KITTI depth PNG16 (metres × 256) into `depth_png/`.
     #[arg(long)]
     pub png16: bool,
@@ -674,6 +695,16 @@ pub struct InferArgs {
     /// Frames prepared ahead of the network.
     #[arg(long, default_value_t = 2)]
     pub prefetch: usize,
+}
+
+/// A cropped set of the KITTI depth-completion layout.
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum CompletionSetArg {
+    /// `depth_selection/val_selection_cropped` (1 000 frames with GT).
+    #[value(name = "val_selection")]
+    ValSelection,
+    /// `depth_selection/test_depth_completion_anonymous` (1 000 frames, GT on the server).
+    Test,
 }
 
 /// `export-detection` arguments.

@@ -6,6 +6,9 @@ use crate::args::{CropArg, EvalArgs, PredKind, ScalingArg};
 use anyhow::{Context, Result};
 use fd_geom::DepthMap;
 use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
+use fd_kitti::completion::{
+    submission_file_name, CompletionDataset, CompletionFrame, CompletionSet,
+};
 use fd_metrics::{
     completion_metrics, eigen_metrics, format_table, resize_bilinear_cv2, CompletionConfig,
     CompletionMetrics, CropRule, EigenConfig, EigenMetrics, EvalReport, MetricSet,
@@ -86,11 +89,15 @@ pub(crate) fn prediction_at(
 
 /// Evaluates the folder pair and prints the table.
 pub fn run(args: EvalArgs) -> Result<()> {
+    if let Some(root) = &args.completion_root {
+        return match (&args.model, &args.pred) {
+            (Some(_), _) => super::eval_model::run_completion(&args, root),
+            (None, Some(pred_dir)) => run_val_selection(&args, root, pred_dir),
+            (None, None) => anyhow::bail!("--completion-root needs --pred DIR or --model CKPT"),
+        };
+    }
     if args.model.is_some() {
         return super::eval_model::run(&args);
-    }
-    if let (Some(root), Some(pred_dir)) = (&args.completion_root, &args.pred) {
-        return run_val_selection(&args, root, pred_dir);
     }
     let (Some(gt_dir), Some(pred_dir)) = (&args.gt, &args.pred) else {
         anyhow::bail!("give either --gt and --pred (files) or --model, --data and --split");
@@ -183,7 +190,22 @@ pub fn run(args: EvalArgs) -> Result<()> {
 
 /// Completion metrics of submission-named predictions on a completion root's val selection.
 fn run_val_selection(args: &EvalArgs, root: &Path, pred_dir: &Path) -> Result<()> {
-    use fd_kitti::completion::{submission_file_name, CompletionDataset, CompletionSet};
+    let (dataset, frames) = val_selection(root)?;
+    let mut eval = CompletionEval::new(args)?;
+    let pb = crate::progress::bar(frames.len() as u64, "images");
+    for f in &frames {
+        let gt = dataset.read_gt(f)?;
+        let pred_path = pred_dir.join(submission_file_name(f));
+        let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
+        eval.push(f, &pred, &gt, &pred_path.display().to_string())?;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    eval.finish(args.json.as_deref())
+}
+
+/// The val selection of a completion root and its frames (an empty selection is an error).
+pub(crate) fn val_selection(root: &Path) -> Result<(CompletionDataset, Vec<CompletionFrame>)> {
     let dataset = CompletionDataset::selection_only(root);
     let frames = dataset.frames(CompletionSet::ValSelection)?;
     anyhow::ensure!(
@@ -191,49 +213,79 @@ fn run_val_selection(args: &EvalArgs, root: &Path, pred_dir: &Path) -> Result<()
         "{}: the val selection has no frames",
         root.display()
     );
-    let cfg = CompletionConfig {
-        median_scaling: args.scaling == ScalingArg::Median,
-        ..Default::default()
-    };
-    anyhow::ensure!(
-        args.scaling != ScalingArg::Lidar,
-        "completion evaluation supports --scaling median or none"
-    );
-    if let Some(dir) = &args.images {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let mut acc = MetricsAccumulator::<CompletionMetrics>::new();
-    let pb = crate::progress::bar(frames.len() as u64, "images");
-    for (i, f) in frames.iter().enumerate() {
-        let gt = dataset.read_gt(f)?;
-        let pred_path = pred_dir.join(submission_file_name(f));
-        let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
+    Ok((dataset, frames))
+}
+
+/// The completion evaluation of the val selection, whatever the predictions come from (files
+/// or a model in memory): per-frame metrics, the first frames' images, the table and the JSON.
+pub(crate) struct CompletionEval<'a> {
+    cfg: CompletionConfig,
+    acc: MetricsAccumulator<CompletionMetrics>,
+    images: Option<&'a Path>,
+    num_images: usize,
+    pushed: usize,
+}
+
+impl<'a> CompletionEval<'a> {
+    /// The settings of `args` (`--scaling median|none`, `--images`, `--num-images`).
+    pub(crate) fn new(args: &'a EvalArgs) -> Result<Self> {
         anyhow::ensure!(
-            pred.size() == gt.size(),
-            "{}: prediction is {}x{}, the GT of {f} is {}x{}",
-            pred_path.display(),
-            pred.size().width,
-            pred.size().height,
-            gt.size().width,
-            gt.size().height
+            args.scaling != ScalingArg::Lidar,
+            "completion evaluation supports --scaling median or none"
         );
-        let e = completion_metrics(&pred, &gt, &cfg)
-            .with_context(|| format!("evaluating {}", pred_path.display()))?;
         if let Some(dir) = &args.images {
-            if i < args.num_images {
-                write_images(dir, &format!("{i:06}"), &pred.scaled(e.ratio), &gt)?;
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        Ok(Self {
+            cfg: CompletionConfig {
+                median_scaling: args.scaling == ScalingArg::Median,
+                ..Default::default()
+            },
+            acc: MetricsAccumulator::new(),
+            images: args.images.as_deref(),
+            num_images: args.num_images,
+            pushed: 0,
+        })
+    }
+
+    /// Scores the prediction `pred_m` of `frame` (named `source` in messages) against `gt_m`.
+    pub(crate) fn push(
+        &mut self,
+        frame: &CompletionFrame,
+        pred_m: &DepthMap,
+        gt_m: &DepthMap,
+        source: &str,
+    ) -> Result<()> {
+        anyhow::ensure!(
+            pred_m.size() == gt_m.size(),
+            "{source}: prediction is {}x{}, the GT of {frame} is {}x{}",
+            pred_m.size().width,
+            pred_m.size().height,
+            gt_m.size().width,
+            gt_m.size().height
+        );
+        let e = completion_metrics(pred_m, gt_m, &self.cfg)
+            .with_context(|| format!("evaluating {source}"))?;
+        if let Some(dir) = self.images {
+            if self.pushed < self.num_images {
+                let stem = format!("{:06}", self.pushed);
+                write_images(dir, &stem, &pred_m.scaled(e.ratio), gt_m)?;
             }
         }
-        acc.push(f.to_string(), e);
-        pb.inc(1);
+        self.acc.push(frame.to_string(), e);
+        self.pushed += 1;
+        Ok(())
     }
-    pb.finish_and_clear();
-    let (table, json) = report(&acc, cfg, "val_selection_cropped")?;
-    println!("{table}");
-    if let Some(path) = &args.json {
-        fd_kitti::atomic::write_bytes_atomic(path, json.as_bytes())?;
+
+    /// Prints the table and writes the JSON report (when asked).
+    pub(crate) fn finish(self, json_path: Option<&Path>) -> Result<()> {
+        let (table, json) = report(&self.acc, self.cfg, "val_selection_cropped")?;
+        println!("{table}");
+        if let Some(path) = json_path {
+            fd_kitti::atomic::write_bytes_atomic(path, json.as_bytes())?;
+        }
+        Ok(())
     }
-    Ok(())
 }
 
 /// The printed table and the JSON report of an accumulator.

@@ -16,6 +16,7 @@ use fd_metrics::{
 use fd_nn::{CheckpointMeta, FusionModel};
 use fd_train::data::DataConfig;
 use fd_train::eval::{load_eval_frame, predict_disparity, read_gt};
+use std::ops::ControlFlow;
 use std::path::Path;
 
 /// The data pipeline settings a checkpoint was trained with (no augmentation).
@@ -327,4 +328,76 @@ fn write_pair(
     let err = colorize_error(&pred_m.scaled(ratio), gt_m, &ErrorMapOptions::default())?;
     fd_kitti::image_io::write_png(&dir.join(format!("{stem}_error.png")), &err)?;
     Ok(())
+}
+
+/// `eval --model --completion-root`: the model over the val selection in memory (the loader
+/// thread reads and preprocesses the next frame while the network runs), scored like
+/// `eval --completion-root --pred` scores files.
+pub fn run_completion(args: &EvalArgs, root: &Path) -> Result<()> {
+    use fd_infer::{
+        run_stream_to, BeamMode, FrameReport, FrameSource, Predictor, PredictorOptions,
+        StreamOptions,
+    };
+    let Some(model_dir) = &args.model else {
+        anyhow::bail!("--completion-root without --pred needs --model");
+    };
+    let (dataset, frames) = super::eval::val_selection(root)?;
+    let mut eval = super::eval::CompletionEval::new(args)?;
+    if args.threads > 0 {
+        tch::set_num_threads(args.threads as i32);
+    }
+    let predictor = Predictor::load(
+        model_dir,
+        PredictorOptions {
+            device: fd_nn::parse_device(&args.device)?,
+            beams: BeamMode::AsIs,
+            gdc: args.gdc.then(fd_gdc::GdcParams::completion),
+            ..PredictorOptions::default()
+        },
+    )?;
+    let by_name: std::collections::HashMap<String, &fd_kitti::completion::CompletionFrame> = frames
+        .iter()
+        .map(|f| (fd_infer::completion_frame_name(f), f))
+        .collect();
+    let pb = crate::progress::bar(frames.len() as u64, "frames");
+    let mut failure: Option<anyhow::Error> = None;
+    let mut progress = |r: &FrameReport| {
+        let scored = (|| -> Result<()> {
+            let frame = by_name
+                .get(r.name)
+                .ok_or_else(|| anyhow::anyhow!("{}: not a val-selection frame", r.name))?;
+            let (pred, _) = r.outcome.map_err(|e| anyhow::anyhow!("{e}"))?;
+            let gt = dataset.read_gt(frame)?;
+            eval.push(frame, &pred.depth_m, &gt, &format!("prediction of {frame}"))
+        })();
+        pb.inc(1);
+        match scored {
+            Ok(()) => ControlFlow::Continue(()),
+            Err(e) => {
+                failure = Some(e.context(format!("evaluating frame {}", r.name)));
+                ControlFlow::Break(())
+            }
+        }
+    };
+    let summary = run_stream_to(
+        &predictor,
+        FrameSource::completion(&dataset, &frames),
+        None,
+        &StreamOptions::default(),
+        &mut progress,
+    );
+    pb.finish_and_clear();
+    let summary = summary?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    println!(
+        "{} on the {} val-selection frames of {}{} ({:.2} frames/s)\n",
+        model_dir.display(),
+        frames.len(),
+        root.display(),
+        if args.gdc { ", after GDC" } else { "" },
+        summary.succeeded as f64 / summary.wall.as_secs_f64().max(1e-9)
+    );
+    eval.finish(args.json.as_deref())
 }

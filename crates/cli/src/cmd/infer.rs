@@ -1,17 +1,22 @@
 //! `fusiondepth infer` and `fusiondepth export-detection`: a trained model over KITTI raw frames,
-//! one image + scan + calibration, or a KITTI object split; the model stays loaded and the next
-//! frame is read and preprocessed while the network runs on the current one.
+//! one image + scan + calibration, a KITTI object split, or a set of a KITTI depth-completion
+//! layout (benchmark submission PNGs); the model stays loaded and the next frame is read and
+//! preprocessed while the network runs on the current one.
 
 use crate::args::{
-    CameraArg, ExportDetectionArgs, InferArgs, ObjectSplitArg, PlyFrameArg, PredictArgs,
+    CameraArg, CompletionSetArg, ExportDetectionArgs, InferArgs, ObjectSplitArg, PlyFrameArg,
+    PredictArgs,
 };
 use anyhow::{Context, Result};
+use fd_gdc::GdcParams;
 use fd_geom::sparsify::{BeamRows, BeamSelection};
 use fd_infer::predictor::{BeamMode, DepthScale};
 use fd_infer::{
-    CameraCalib, CloudOptions, DetectionExport, FrameFiles, FrameReport, FrameSource, FrameWriter,
-    OutputOptions, Predictor, PredictorOptions, StreamOptions, StreamSummary,
+    CameraCalib, CloudOptions, CompletionSink, DetectionExport, FrameFiles, FrameReport,
+    FrameSource, FrameWriter, OutputOptions, PredictionSink, Predictor, PredictorOptions,
+    StreamOptions, StreamSummary,
 };
+use fd_kitti::completion::{CompletionDataset, CompletionSet, SubmissionWriter};
 use fd_kitti::object::{KittiObject, ObjectSplit};
 use fd_kitti::pointcloud_io::PointFrame;
 use fd_kitti::{Camera, KittiRaw};
@@ -30,14 +35,19 @@ fn camera(arg: CameraArg) -> Camera {
 
 /// Loads the model with the flags' inference settings.
 fn predictor(args: &PredictArgs) -> Result<Predictor> {
-    if args.threads > 0 {
-        tch::set_num_threads(args.threads as i32);
-    }
     let beams = match (&args.rows, args.sample) {
         (Some(rows), _) => BeamMode::Select(BeamSelection::Rows(BeamRows::new(rows.clone())?)),
         (None, true) => BeamMode::Checkpoint,
         (None, false) => BeamMode::AsIs,
     };
+    predictor_with(args, beams, GdcParams::fusiondepth_beams())
+}
+
+/// Loads the model with `beams` and, under `--gdc`, the GDC parameters `gdc`.
+fn predictor_with(args: &PredictArgs, beams: BeamMode, gdc: GdcParams) -> Result<Predictor> {
+    if args.threads > 0 {
+        tch::set_num_threads(args.threads as i32);
+    }
     let opts = PredictorOptions {
         device: fd_nn::parse_device(&args.device)?,
         beams,
@@ -46,7 +56,7 @@ fn predictor(args: &PredictArgs) -> Result<Predictor> {
         } else {
             DepthScale::Checkpoint
         },
-        gdc: args.gdc.then(fd_gdc::GdcParams::fusiondepth_beams),
+        gdc: args.gdc.then_some(gdc),
         refine: !args.no_refine,
         check_image_size: !args.no_size_check,
         ..PredictorOptions::default()
@@ -148,7 +158,7 @@ fn sources(args: &InferArgs) -> Result<Vec<FrameSource>> {
 fn stream(
     predictor: &Predictor,
     sources: Vec<FrameSource>,
-    writer: Option<&FrameWriter>,
+    writer: Option<&dyn PredictionSink>,
     prefetch: usize,
 ) -> Result<StreamSummary> {
     let pb = crate::progress::bar(sources.len() as u64, "frames");
@@ -159,7 +169,7 @@ fn stream(
         pb.inc(1);
         ControlFlow::Continue(())
     };
-    let summary = fd_infer::run_stream(
+    let summary = fd_infer::run_stream_to(
         predictor,
         sources,
         writer,
@@ -214,6 +224,9 @@ fn cloud_options(args: &PredictArgs) -> Result<CloudOptions> {
 
 /// Runs `infer`.
 pub fn run(args: InferArgs) -> Result<()> {
+    if let Some(root) = &args.completion_root {
+        return run_completion(&args, root);
+    }
     let sources = sources(&args)?;
     let predictor = predictor(&args.predict)?;
     let mut opts = OutputOptions::none();
@@ -241,6 +254,43 @@ pub fn run(args: InferArgs) -> Result<()> {
     };
     let writer = FrameWriter::new(&args.out, opts);
     let summary = stream(&predictor, sources, Some(&writer), args.prefetch)?;
+    report(&summary, &args.out)
+}
+
+/// `infer --completion-root`: every frame of a cropped completion set to submission PNG16s.
+fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
+    let set = match args.set {
+        Some(CompletionSetArg::ValSelection) => CompletionSet::ValSelection,
+        Some(CompletionSetArg::Test) => CompletionSet::Test,
+        None => anyhow::bail!("--completion-root needs --set val_selection|test"),
+    };
+    let dataset = CompletionDataset::selection_only(root);
+    let frames = dataset.frames(set)?;
+    anyhow::ensure!(
+        !frames.is_empty(),
+        "{}: the {set} set has no frames",
+        root.display()
+    );
+    // The velodyne_raw maps are the whole scan, already projected: nothing to sub-sample.
+    let predictor = predictor_with(&args.predict, BeamMode::AsIs, GdcParams::completion())?;
+    // The frames' own (cropped) size; real KITTI frames are all 1216×352.
+    let mut sink = CompletionSink::new(SubmissionWriter::new(&args.out).with_size(None), &frames);
+    if let Some(dir) = &args.colour_dir {
+        sink = sink.with_colour_dir(dir);
+    }
+    let summary = stream(
+        &predictor,
+        FrameSource::completion(&dataset, &frames),
+        Some(&sink),
+        args.prefetch,
+    )?;
+    if set == CompletionSet::Test && summary.failures.is_empty() {
+        println!(
+            "submission: zip the {} PNGs of {} (no folder inside the zip) for the KITTI depth-completion server",
+            summary.succeeded,
+            args.out.display()
+        );
+    }
     report(&summary, &args.out)
 }
 
