@@ -5,29 +5,45 @@
 //! with and without GDC. The frame is a synthetic KITTI-sized (1242×375) drive frame with a
 //! simulated HDL-64E scan.
 //!
-//! `cargo bench -p fd-infer --bench latency`; torch threads from `FD_BENCH_THREADS` (default 1:
+//! The `completion_1216x352` group times a KITTI depth-completion frame the same way: a
+//! 1216×352 val-selection crop of the drive with its full 64-beam `velodyne_raw` map (read: RGB
+//! PNG + sparse PNG16 + intrinsics; preprocess: resize, sparse map → pad-and-pool → PDR; GDC with
+//! the completion preset; write: the submission PNG16).
+//!
+//! `cargo bench -p fd-infer --bench latency [-- completion]`; torch threads from `FD_BENCH_THREADS` (default 1:
 //! on a shared 2-core machine two OpenMP threads spin against other processes and the forward
 //! takes several times longer), device from `FUSIONDEPTH_DEVICE` (default cpu).
 
+use std::path::PathBuf;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use fd_gdc::GdcParams;
 use fd_infer::{
-    BeamMode, FrameSource, FrameWriter, OutputOptions, Predictor, PredictorOptions, StageTimings,
+    load_completion_frame, BeamMode, CompletionSink, FrameSource, FrameWriter, OutputOptions,
+    PredictionSink, Predictor, PredictorOptions, StageTimings,
 };
+use fd_kitti::completion::{SubmissionWriter, KITTI_CROP};
 use fd_kitti::{Camera, DriveId, FrameRef, KittiRaw};
 use fd_nn::checkpoint::Stage;
 use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
-use fd_synth::{generate_drive, SynthConfig};
+use fd_synth::completion::{write_completion_layout, CompletionLayoutOptions};
+use fd_synth::{generate_drive, SynthConfig, SynthDrive};
 
-fn latency(c: &mut Criterion) {
+/// The drive and the checkpoint both groups use.
+struct Setup {
+    tmp: tempfile::TempDir,
+    drive: SynthDrive,
+    ckpt: PathBuf,
+    threads: i32,
+}
+
+fn setup() -> Setup {
     let threads = std::env::var("FD_BENCH_THREADS")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
     tch::set_num_threads(threads);
-    let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
     let tmp = tempfile::tempdir().expect("tempdir");
     let cfg = SynthConfig {
         frames: 8,
@@ -47,14 +63,58 @@ fn latency(c: &mut Criterion) {
     FusionModel::new(arch, tch::Device::Cpu)
         .save_checkpoint(&ckpt, &CheckpointMeta::new(arch, [192, 640], Stage::Stage1))
         .expect("checkpoint");
+    Setup {
+        tmp,
+        drive,
+        ckpt,
+        threads,
+    }
+}
+
+/// Prints the mean stage times of the end-to-end runs.
+fn print_stages(group: &str, runs: [(&str, StageTimings, u32); 2], threads: i32) {
+    for (label, s, k) in runs {
+        if k == 0 {
+            continue;
+        }
+        let mean = s.div(k);
+        let stages: Vec<String> = mean
+            .stages()
+            .iter()
+            .map(|(name, d)| format!("{name} {:.1} ms", d.as_secs_f64() * 1e3))
+            .collect();
+        eprintln!(
+            "{group} end-to-end ({label}, {k} runs, {threads} torch threads): total {:.1} ms = {}",
+            mean.total().as_secs_f64() * 1e3,
+            stages.join(", ")
+        );
+    }
+}
+
+/// Both groups on one drive and checkpoint (the temp folder goes when they are done).
+fn all(c: &mut Criterion) {
+    let setup = setup();
+    latency(c, &setup);
+    completion_latency(c, &setup);
+}
+
+fn latency(c: &mut Criterion, setup: &Setup) {
+    let Setup {
+        tmp,
+        drive,
+        ckpt,
+        threads,
+    } = setup;
+    let threads = *threads;
+    let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
     let opts = PredictorOptions {
         device,
         beams: BeamMode::Checkpoint,
         ..PredictorOptions::default()
     };
-    let pred = Predictor::load(&ckpt, opts.clone()).expect("predictor");
+    let pred = Predictor::load(ckpt, opts.clone()).expect("predictor");
     let pred_gdc = Predictor::load(
-        &ckpt,
+        ckpt,
         PredictorOptions {
             gdc: Some(GdcParams::fusiondepth_beams()),
             ..opts
@@ -129,23 +189,127 @@ fn latency(c: &mut Criterion) {
         })
     });
     g.finish();
-    for (label, s, k) in [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)] {
-        if k == 0 {
-            continue;
-        }
-        let mean = s.div(k);
-        let stages: Vec<String> = mean
-            .stages()
-            .iter()
-            .map(|(name, d)| format!("{name} {:.1} ms", d.as_secs_f64() * 1e3))
-            .collect();
-        eprintln!(
-            "end-to-end ({label}, {k} runs, {threads} torch threads): total {:.1} ms = {}",
-            mean.total().as_secs_f64() * 1e3,
-            stages.join(", ")
-        );
-    }
+    print_stages(
+        "latency_640x192",
+        [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)],
+        threads,
+    );
 }
 
-criterion_group!(benches, latency);
+fn completion_latency(c: &mut Criterion, setup: &Setup) {
+    let Setup {
+        tmp,
+        drive,
+        ckpt,
+        threads,
+    } = setup;
+    let threads = *threads;
+    let device = fd_nn::device::device_from_env().expect("FUSIONDEPTH_DEVICE");
+    let layout_opts = CompletionLayoutOptions {
+        train_frames: vec![],
+        val_frames: vec![],
+        selection_frames: vec![4],
+        test_frames: vec![],
+        ..CompletionLayoutOptions::for_drive(drive)
+    };
+    let layout = write_completion_layout(
+        drive,
+        &tmp.path().join("completion"),
+        &layout_opts,
+        &|_, _| (),
+    )
+    .expect("completion layout");
+    let ds = layout.dataset();
+    let frame = layout.selection[0].clone();
+    let opts = PredictorOptions {
+        device,
+        ..PredictorOptions::default()
+    };
+    let pred = Predictor::load(ckpt, opts.clone()).expect("predictor");
+    let pred_gdc = Predictor::load(
+        ckpt,
+        PredictorOptions {
+            gdc: Some(GdcParams::completion()),
+            ..opts
+        },
+    )
+    .expect("predictor");
+    let sink = CompletionSink::new(
+        SubmissionWriter::new(tmp.path().join("submission")),
+        std::slice::from_ref(&frame),
+    );
+
+    let input = load_completion_frame(&ds, &frame).expect("frame");
+    assert_eq!(input.image.dimensions(), (1216, 352));
+    assert_eq!(input.sparse_native_m.size(), KITTI_CROP);
+    let prepared = pred.prepare_sparse(input.clone()).expect("prepare");
+    eprintln!(
+        "completion frame: {} LiDAR pixels in the 1216x352 crop, {} in the 640x192 map",
+        prepared.lidar_points, prepared.lidar_pixels_net
+    );
+    let (disp, mpu) = pred.network_disparity(&prepared).expect("network");
+    let base = pred.predict_prepared(prepared.clone()).expect("predict");
+
+    let mut g = c.benchmark_group("completion_1216x352");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(4));
+    g.bench_function("read", |b| {
+        b.iter(|| load_completion_frame(&ds, &frame).expect("read"))
+    });
+    g.bench_function("preprocess", |b| {
+        b.iter(|| pred.prepare_sparse(input.clone()).expect("prepare"))
+    });
+    g.bench_function("network", |b| {
+        b.iter(|| pred.network_disparity(&prepared).expect("network"))
+    });
+    g.bench_function("upsample", |b| {
+        b.iter(|| {
+            pred.finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
+                .expect("finish")
+        })
+    });
+    g.bench_function("gdc", |b| {
+        b.iter(|| {
+            pred_gdc
+                .finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
+                .expect("gdc")
+        })
+    });
+    g.bench_function("write_submission", |b| {
+        b.iter(|| {
+            let mut p = base.clone();
+            sink.write(&mut p).expect("write")
+        })
+    });
+    let mut sums = StageTimings::default();
+    let mut sums_gdc = StageTimings::default();
+    let (mut n, mut n_gdc) = (0u32, 0u32);
+    g.bench_function("end_to_end", |b| {
+        b.iter(|| {
+            let input = load_completion_frame(&ds, &frame).expect("read");
+            let mut p = pred.predict_sparse(input).expect("predict");
+            sink.write(&mut p).expect("write");
+            sums.add(&p.timings);
+            n += 1;
+        })
+    });
+    g.bench_function("end_to_end_gdc", |b| {
+        b.iter(|| {
+            let input = load_completion_frame(&ds, &frame).expect("read");
+            let mut p = pred_gdc.predict_sparse(input).expect("predict");
+            sink.write(&mut p).expect("write");
+            sums_gdc.add(&p.timings);
+            n_gdc += 1;
+        })
+    });
+    g.finish();
+    print_stages(
+        "completion_1216x352",
+        [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)],
+        threads,
+    );
+}
+
+criterion_group!(benches, all);
 criterion_main!(benches);

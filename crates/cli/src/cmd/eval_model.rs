@@ -1,7 +1,8 @@
 //! `fusiondepth eval --model`: a trained model over a split, the Eigen metrics under every
 //! protocol side by side (per-image GT median scaling as in the paper's tables; metric, the
 //! network's own scale; scale from the sparse LiDAR points only), optionally after GDC, with
-//! depth and error images of the first frames.
+//! depth and error images of the first frames. With `--completion-root`: the model over a
+//! depth-completion val selection, scored with the completion metrics ([`run_completion`]).
 
 use crate::args::{EvalArgs, GtSourceArg};
 use anyhow::{Context, Result};
