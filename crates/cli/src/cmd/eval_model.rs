@@ -356,6 +356,7 @@ pub fn run_completion(args: &EvalArgs, root: &Path) -> Result<()> {
             ..PredictorOptions::default()
         },
     )?;
+    super::infer::warn_if_sampled(&predictor);
     let by_name: std::collections::HashMap<String, &fd_kitti::completion::CompletionFrame> = frames
         .iter()
         .map(|f| (fd_infer::completion_frame_name(f), f))

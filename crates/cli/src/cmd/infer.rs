@@ -273,6 +273,7 @@ fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
     );
     // The velodyne_raw maps are the whole scan, already projected: nothing to sub-sample.
     let predictor = predictor_with(&args.predict, BeamMode::AsIs, GdcParams::completion())?;
+    warn_if_sampled(&predictor);
     // The frames' own (cropped) size; real KITTI frames are all 1216×352.
     let mut sink = CompletionSink::new(SubmissionWriter::new(&args.out).with_size(None), &frames);
     if let Some(dir) = &args.colour_dir {
@@ -292,6 +293,19 @@ fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
         );
     }
     report(&summary, &args.out)
+}
+
+/// Warns when a model that learnt from sub-sampled scans is given full `velodyne_raw` maps.
+pub(crate) fn warn_if_sampled(predictor: &Predictor) {
+    let pre = &predictor.meta().preprocessing;
+    if pre.lidar_input == fd_nn::LidarInput::SampledScan {
+        tracing::warn!(
+            "{} was trained on sub-sampled scans ({:?}); the velodyne_raw maps are the full scan, \
+             far denser than its training input",
+            predictor.dir().display(),
+            pre.beams
+        );
+    }
 }
 
 /// Parses `0-99` / `3,7,12` / `0-9,20`.
