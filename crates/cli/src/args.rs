@@ -76,6 +76,15 @@ pub struct SynthArgs {
     /// Native image height; default KITTI's 375.
     #[arg(long)]
     pub height: Option<usize>,
+    /// Also write the drive in the KITTI depth-completion layout under this folder (train
+    /// drives, val, val selection and test set with its hidden GT), for `train
+    /// --completion-root`, `infer --completion-root` and `eval --completion-root`.
+    #[arg(long)]
+    pub completion: Option<PathBuf>,
+    /// Crop `WxH` of the completion val selection and test frames (default KITTI's 1216x352,
+    /// which needs the default 1242x375 drive).
+    #[arg(long, requires = "completion")]
+    pub crop: Option<String>,
 }
 
 /// A beam set by name or by explicit grid rows.

@@ -786,3 +786,84 @@ fn eval_scores_submission_files_on_a_completion_val_selection() {
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(err.contains(&submission_file_name(&frames[0])), "{err}");
 }
+
+#[test]
+fn train_in_depth_completion_mode_on_a_synthetic_layout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, completion) = (tmp.path().join("kitti"), tmp.path().join("completion"));
+    let out = ok(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--frames",
+        "10",
+        "--width",
+        "384",
+        "--height",
+        "128",
+        "--completion",
+        s(&completion),
+        "--crop",
+        "352x96",
+    ]);
+    assert!(out.contains("depth-completion layout"), "{out}");
+    let run = tmp.path().join("run");
+    let flags = |out: &Path| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "train",
+            "--data",
+            s(&data),
+            "--completion-root",
+            s(&completion),
+            "--size",
+            "192x64",
+            "--batch-size",
+            "2",
+            "--max-steps",
+            "2",
+            "--threads",
+            "1",
+            "--val-every",
+            "2",
+            "--out",
+        ]
+        .map(String::from)
+        .to_vec();
+        v.push(s(out).to_owned());
+        v
+    };
+    let mut print = flags(&run);
+    print.push("--print-config".into());
+    let toml = ok(&refs(&print));
+    assert!(
+        toml.contains("[completion]") && toml.contains("crop_hw = [352, 1216]"),
+        "{toml}"
+    );
+    // The crop of this small drive comes from a config file.
+    let config = tmp.path().join("run.toml");
+    std::fs::write(
+        &config,
+        toml.replace("crop_hw = [352, 1216]", "crop_hw = [96, 352]"),
+    )
+    .unwrap();
+    ok(&["train", "--config", s(&config)]);
+    assert_eq!(checkpoints(&run), ["step_00000002"]);
+    let meta =
+        std::fs::read_to_string(run.join("checkpoints/step_00000002/checkpoint.json")).unwrap();
+    assert!(meta.contains("\"full_scan\""), "{meta}");
+    let val = std::fs::read_to_string(run.join("val.jsonl")).unwrap();
+    assert!(val.contains("rmse_mm") && val.contains("abs_rel"), "{val}");
+
+    // Without the crop fitting the drive, the error names the frame and the sizes.
+    let bad = fusiondepth(&refs(&flags(&tmp.path().join("bad"))));
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("1216x352") || err.contains("1216×352"),
+        "{err}"
+    );
+}
+
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}

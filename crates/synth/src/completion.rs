@@ -98,6 +98,30 @@ impl CompletionLayoutOptions {
         self.crop = crop;
         self
     }
+
+    /// The same options with the frames just before and after each train frame added to
+    /// `train` (unless they belong to another set), so every train frame has the previous and
+    /// next frame a self-supervised trainer's triplets need, as in KITTI's own train drives.
+    pub fn with_train_neighbours(mut self) -> Self {
+        let taken: std::collections::BTreeSet<usize> = self
+            .val_frames
+            .iter()
+            .chain(&self.selection_frames)
+            .chain(&self.test_frames)
+            .copied()
+            .collect();
+        let mut train: std::collections::BTreeSet<usize> =
+            self.train_frames.iter().copied().collect();
+        for &f in &self.train_frames {
+            for n in [f.checked_sub(1), f.checked_add(1)].into_iter().flatten() {
+                if !taken.contains(&n) {
+                    train.insert(n);
+                }
+            }
+        }
+        self.train_frames = train.into_iter().collect();
+        self
+    }
 }
 
 /// What [`write_completion_layout`] wrote.

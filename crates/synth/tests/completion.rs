@@ -355,3 +355,24 @@ fn kitti_size_drive_gets_the_benchmark_crop() {
         submission.write(f, &ds.read_sparse(f).unwrap()).unwrap();
     }
 }
+
+#[test]
+fn train_neighbours_give_every_train_frame_its_triplet_without_touching_other_sets() {
+    let base = options();
+    let opts = base.clone().with_train_neighbours();
+    let others: Vec<usize> = base
+        .val_frames
+        .iter()
+        .chain(&base.selection_frames)
+        .chain(&base.test_frames)
+        .copied()
+        .collect();
+    for &f in &base.train_frames {
+        for n in [f - 1, f, f + 1] {
+            assert!(opts.train_frames.contains(&n), "frame {n} of {f}'s triplet");
+        }
+    }
+    assert!(opts.train_frames.iter().all(|f| !others.contains(f)));
+    assert_eq!(opts.train_frames.len(), base.train_frames.len() + 2);
+    assert!(opts.train_frames.windows(2).all(|w| w[0] < w[1]));
+}

@@ -3,6 +3,12 @@
 //! network inputs, a consistent horizontal flip, normalised intrinsics per scale, and the
 //! N-beam LiDAR map and PDRs built on the fly from the raw velodyne scans (reference §2).
 //!
+//! The same samples can come from the KITTI depth-completion layout instead
+//! ([`TrainDataset::completion`]): the frames of its `train` drives, RGB from KITTI raw, all three
+//! frames cut to the benchmark's 1216×352 bottom crop (intrinsics moved with it), and the LiDAR
+//! input is the full projected scan of `data_depth_velodyne` (no beam sampling), brought to the
+//! network size with the same alignment rules.
+//!
 //! Every sample draws its augmentation from a ChaCha8 stream seeded by (seed, epoch, index), so
 //! a batch is the same whatever thread built it.
 
@@ -21,9 +27,10 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use fd_geom::{
-    lidar_map, BeamSampler, BeamSelection, ImageSize, LidarAlignment, LidarMapOptions, PdrBuilder,
-    PdrMode, PdrWindow,
+    lidar_map, lidar_map_from_sparse, BeamSampler, BeamSelection, ImageSize, LidarAlignment,
+    LidarMapOptions, PdrBuilder, PdrMode, PdrWindow, SparseDepth,
 };
+use fd_kitti::completion::{k_of_projection, CompletionDataset, CompletionFrame, CropWindow};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_nn::PerScale;
@@ -203,19 +210,52 @@ pub struct TrainSample {
     pub pdr: PerFrame<Vec<f32>>,
     /// Frame-0 LiDAR in metres/100, H×W.
     pub lidar_div100: Vec<f32>,
+    /// Normalised intrinsics (fx/W, fy/H, cx/W, cy/H) of this sample, mirrored when flipped.
+    pub k_normalised: [f64; 4],
     /// Whether the sample was flipped.
     pub flipped: bool,
     /// Whether the network inputs were jittered.
     pub jittered: bool,
 }
 
-/// The training set: a split over a KITTI raw folder.
+/// Where a sample's LiDAR input and geometry come from.
+#[derive(Debug)]
+enum Source {
+    /// KITTI raw: each frame's velodyne scan, sub-sampled with [`DataConfig::beams`].
+    Raw {
+        /// The beam sampler.
+        sampler: BeamSampler,
+    },
+    /// KITTI depth completion: the `velodyne_raw` map of each frame (the full scan), all frames
+    /// bottom-cropped to `crop`.
+    Completion {
+        /// The layout (with its KITTI raw root for RGB and calibration).
+        ds: CompletionDataset,
+        /// The crop (1216×352 for the benchmark).
+        crop: ImageSize,
+    },
+}
+
+/// The training set: a split over a KITTI raw folder, or the train drives of a KITTI
+/// depth-completion layout.
 #[derive(Debug)]
 pub struct TrainDataset {
     raw: KittiRaw,
     frames: Vec<FrameRef>,
     cfg: DataConfig,
-    sampler: BeamSampler,
+    source: Source,
+}
+
+/// `(fx/W, fy/H, cx/W, cy/H)` of a pixel K for an image of `size`.
+pub fn normalise_k(k: &nalgebra::Matrix3<f64>, size: ImageSize) -> [f64; 4] {
+    let (w, h) = (size.width as f64, size.height as f64);
+    [k[(0, 0)] / w, k[(1, 1)] / h, k[(0, 2)] / w, k[(1, 2)] / h]
+}
+
+/// Normalised intrinsics of the mirrored image: the principal point is mirrored too (in the
+/// normalised convention, where the default 0.5 maps to itself exactly).
+fn flip_k([fx, fy, cx, cy]: [f64; 4]) -> [f64; 4] {
+    [fx, fy, 1.0 - cx, cy]
 }
 
 fn chw_from_rgb(img: &RgbImage) -> Vec<f32> {
@@ -255,7 +295,61 @@ impl TrainDataset {
             raw,
             frames,
             cfg,
-            sampler,
+            source: Source::Raw { sampler },
+        })
+    }
+
+    /// A dataset over the `train` drives of a KITTI depth-completion layout (`ds` must have its
+    /// KITTI raw root): every frame whose previous and next frames also have a `velodyne_raw`
+    /// map and an RGB image, optionally only the frames listed in `only` (a split file's
+    /// frames). Images, maps and intrinsics are cut to the bottom-centre `crop` (the
+    /// benchmark's [`fd_kitti::completion::KITTI_CROP`]); the LiDAR input is the full map.
+    pub fn completion(
+        ds: CompletionDataset,
+        crop: ImageSize,
+        only: Option<&[FrameRef]>,
+        cfg: DataConfig,
+    ) -> Result<Self, TrainError> {
+        cfg.validate()?;
+        let raw = ds.raw().cloned().ok_or_else(|| {
+            TrainError::Config(format!(
+                "completion training needs the KITTI raw root for the RGB of {}",
+                ds.root().display()
+            ))
+        })?;
+        let listed = ds.frames(fd_kitti::completion::CompletionSet::Train)?;
+        let total = listed.len();
+        let keep: Option<std::collections::HashSet<&FrameRef>> = only.map(|o| o.iter().collect());
+        let has_inputs = |f: &FrameRef| {
+            let cf = CompletionFrame::Train(f.clone());
+            ds.sparse_path(&cf).is_file() && ds.image_path(&cf).is_ok()
+        };
+        let frames: Vec<FrameRef> = listed
+            .into_iter()
+            .filter_map(|cf| cf.frame_ref().cloned())
+            .filter(|f| keep.as_ref().is_none_or(|k| k.contains(f)))
+            .filter(|f| {
+                [f.neighbour(-1), Some(f.clone()), f.neighbour(1)]
+                    .iter()
+                    .all(|n| n.as_ref().is_some_and(has_inputs))
+            })
+            .collect();
+        tracing::info!(
+            "completion training set: {} of {total} frames have both neighbours with inputs",
+            frames.len()
+        );
+        if frames.is_empty() {
+            return Err(TrainError::Config(format!(
+                "no frame of {} (train drives) has its previous and next frame with a velodyne_raw \
+                 map and an RGB image",
+                ds.root().display()
+            )));
+        }
+        Ok(Self {
+            raw,
+            frames,
+            cfg,
+            source: Source::Completion { ds, crop },
         })
     }
 
@@ -318,6 +412,7 @@ impl TrainDataset {
         let filter = self.cfg.resize.filter();
         let calib = self.raw.calibration(cur.drive.date())?;
         let image_from_velo = calib.image_from_velo(cur.camera)?;
+        let mut k_normalised = self.cfg.intrinsics;
         let window = self
             .cfg
             .pdr_window
@@ -334,7 +429,44 @@ impl TrainDataset {
         let mut lidar0 = Vec::new();
         for (slot, f) in refs.as_array().into_iter().enumerate() {
             let native = self.raw.read_image(f)?;
-            let native_size = ImageSize::new(native.width() as usize, native.height() as usize);
+            let mut native_size = ImageSize::new(native.width() as usize, native.height() as usize);
+            // Completion: the sparse map of the frame, and everything cut to the crop.
+            let (native, completion_map) = match &self.source {
+                Source::Raw { .. } => (native, None),
+                Source::Completion { ds, crop } => {
+                    let cf = CompletionFrame::Train(f.clone());
+                    let window =
+                        CropWindow::bottom_centre(native_size, *crop).ok_or_else(|| {
+                            self.sample_err(
+                                index,
+                                format!("{native_size} image is smaller than the {crop} crop"),
+                            )
+                        })?;
+                    let sparse = ds.read_sparse(&cf)?;
+                    if sparse.size() != native_size {
+                        return Err(self.sample_err(
+                            index,
+                            format!(
+                                "{}: velodyne_raw map is {}, the image is {native_size}",
+                                ds.sparse_path(&cf).display(),
+                                sparse.size()
+                            ),
+                        ));
+                    }
+                    let cropped = window
+                        .crop_depth(&sparse)
+                        .ok_or_else(|| self.sample_err(index, "sparse map crop failed"))?;
+                    let img = window
+                        .crop_rgb(&native)
+                        .ok_or_else(|| self.sample_err(index, "image crop failed"))?;
+                    if slot == 1 {
+                        let k = window.crop_k(&k_of_projection(&calib.camera(f.camera)?.p_rect));
+                        k_normalised = normalise_k(&k, *crop);
+                    }
+                    native_size = *crop;
+                    (img, Some(SparseDepth::from_depth_map(&cropped)))
+                }
+            };
             let native = if flipped {
                 image::imageops::flip_horizontal(&native)
             } else {
@@ -354,9 +486,22 @@ impl TrainDataset {
                 pyramid0 = Some(std::array::from_fn(|_| it.next().unwrap_or_default()));
             }
             color.push(chw_from_rgb(&s0));
-            let scan = self.raw.read_velodyne(&f.drive, f.frame)?;
-            let sparse = self.sampler.sample(&scan.cloud);
-            let map = lidar_map(&sparse, &image_from_velo, native_size, &map_opts, flipped)?;
+            let map = match (&self.source, completion_map) {
+                (Source::Raw { sampler }, _) => {
+                    let scan = self.raw.read_velodyne(&f.drive, f.frame)?;
+                    let sparse = sampler.sample(&scan.cloud);
+                    lidar_map(&sparse, &image_from_velo, native_size, &map_opts, flipped)?
+                }
+                (Source::Completion { .. }, Some(native_map)) => lidar_map_from_sparse(
+                    &native_map,
+                    map_opts.net_size,
+                    map_opts.alignment,
+                    flipped,
+                )?,
+                (Source::Completion { .. }, None) => {
+                    return Err(self.sample_err(index, "no sparse map"))
+                }
+            };
             let div100 = map.to_depth_map_div100();
             let pdr = pdr_builder.build(&div100);
             let mut planes = pdr.depth_div100.into_vec();
@@ -390,6 +535,11 @@ impl TrainDataset {
             color_aug,
             pdr,
             lidar_div100: lidar0,
+            k_normalised: if flipped {
+                flip_k(k_normalised)
+            } else {
+                k_normalised
+            },
             flipped,
             jittered,
         })
@@ -509,11 +659,15 @@ pub fn collate(samples: &[TrainSample], cfg: &DataConfig) -> Result<TrainBatch, 
         cur: stack(&|s| &get(s).cur, [c, h, w]),
         next: stack(&|s| &get(s).next, [c, h, w]),
     };
+    // Per-sample intrinsics: completion frames of different dates differ, and a flipped
+    // sample's principal point is mirrored.
     let kmat = |s: usize, inverse: bool| {
-        let (k, inv) = intrinsics_at(cfg.intrinsics, cfg.input_hw, s);
-        Tensor::from_slice(if inverse { &inv } else { &k })
-            .view([1, 4, 4])
-            .repeat([b, 1, 1])
+        let mut flat = Vec::with_capacity(samples.len() * 16);
+        for sample in samples {
+            let (k, inv) = intrinsics_at(sample.k_normalised, cfg.input_hw, s);
+            flat.extend_from_slice(if inverse { &inv } else { &k });
+        }
+        Tensor::from_slice(&flat).view([b, 4, 4])
     };
     Ok(TrainBatch {
         color: frames(&|s| &s.color, 3),

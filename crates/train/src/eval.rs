@@ -6,13 +6,15 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use fd_geom::{
-    lidar_map, project_velodyne, BeamSampler, DepthKind, DepthMap, ImageSize, LidarMapOptions,
-    PdrBuilder, PdrWindow, ProjectionOptions,
+    lidar_map, lidar_map_from_sparse, project_velodyne, BeamSampler, DepthKind, DepthMap,
+    ImageSize, LidarMapOptions, PdrBuilder, PdrWindow, ProjectionOptions, SparseDepth,
 };
-use fd_kitti::{FrameRef, KittiRaw};
+use fd_kitti::completion::{CompletionDataset, CompletionFrame};
+use fd_kitti::{FrameRef, KittiRaw, RgbImage};
 use fd_metrics::{
-    eigen_metrics_from_disparity, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling,
-    SplitSummary,
+    completion_metrics, disparity_to_depth, eigen_metrics_from_disparity, resize_bilinear_cv2,
+    CompletionConfig, CompletionMetrics, CropRule, EigenConfig, EigenMetrics, MetricsAccumulator,
+    Scaling, SplitSummary,
 };
 use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
 use fd_nn::layers::resize_bilinear;
@@ -56,14 +58,41 @@ pub fn load_eval_frame(
     cfg: &DataConfig,
     sampler: &BeamSampler,
 ) -> Result<EvalFrame, TrainError> {
-    let [h, w] = cfg.input_hw;
     let img = raw.read_image(frame)?;
+    let native_size = ImageSize::new(img.width() as usize, img.height() as usize);
+    let calib = raw.calibration(frame.drive.date())?;
+    let image_from_velo = calib.image_from_velo(frame.camera)?;
+    let scan = raw.read_velodyne(&frame.drive, frame.frame)?;
+    let sparse = sampler.sample(&scan.cloud);
+    let opts = LidarMapOptions {
+        net_size: ImageSize::new(cfg.input_hw[1], cfg.input_hw[0]),
+        alignment: cfg.lidar_alignment,
+        ..LidarMapOptions::default()
+    };
+    let map = lidar_map(&sparse, &image_from_velo, native_size, &opts, false)?;
+    let velo_x = ProjectionOptions {
+        depth: DepthKind::VeloX,
+        ..ProjectionOptions::default()
+    };
+    let lidar_native_m =
+        project_velodyne(&sparse, &image_from_velo, native_size, &velo_x).to_depth_map();
+    eval_frame_from(&img, &map, lidar_native_m, cfg)
+}
+
+/// The network inputs of a native RGB and its network-size LiDAR map (metres).
+fn eval_frame_from(
+    img: &RgbImage,
+    map: &SparseDepth,
+    lidar_native_m: DepthMap,
+    cfg: &DataConfig,
+) -> Result<EvalFrame, TrainError> {
+    let [h, w] = cfg.input_hw;
     let native_size = ImageSize::new(img.width() as usize, img.height() as usize);
     let filter = match cfg.resize {
         crate::data::ResizeFilter::Lanczos3 => image::imageops::FilterType::Lanczos3,
         crate::data::ResizeFilter::Triangle => image::imageops::FilterType::Triangle,
     };
-    let small = image::imageops::resize(&img, w as u32, h as u32, filter);
+    let small = image::imageops::resize(img, w as u32, h as u32, filter);
     let n = h * w;
     let mut chw = vec![0f32; 3 * n];
     for (i, p) in small.pixels().enumerate() {
@@ -71,17 +100,7 @@ pub fn load_eval_frame(
             chw[c * n + i] = f32::from(p[c]) / 255.0;
         }
     }
-    let calib = raw.calibration(frame.drive.date())?;
-    let image_from_velo = calib.image_from_velo(frame.camera)?;
-    let scan = raw.read_velodyne(&frame.drive, frame.frame)?;
-    let sparse = sampler.sample(&scan.cloud);
     let net_size = ImageSize::new(w, h);
-    let opts = LidarMapOptions {
-        net_size,
-        alignment: cfg.lidar_alignment,
-        ..LidarMapOptions::default()
-    };
-    let map = lidar_map(&sparse, &image_from_velo, native_size, &opts, false)?;
     let div100 = map.to_depth_map_div100();
     let window = cfg
         .pdr_window
@@ -89,12 +108,6 @@ pub fn load_eval_frame(
     let pdr = PdrBuilder::new(cfg.pdr_mode, window)?.build(&div100);
     let mut pdr_planes = pdr.depth_div100.into_vec();
     pdr_planes.extend_from_slice(pdr.confidence.as_slice());
-    let velo_x = ProjectionOptions {
-        depth: DepthKind::VeloX,
-        ..ProjectionOptions::default()
-    };
-    let lidar_native_m =
-        project_velodyne(&sparse, &image_from_velo, native_size, &velo_x).to_depth_map();
     let (h, w) = (h as i64, w as i64);
     Ok(EvalFrame {
         color: Tensor::from_slice(&chw).view([1, 3, h, w]),
@@ -103,6 +116,29 @@ pub fn load_eval_frame(
         lidar_native_m,
         native_size,
     })
+}
+
+/// A depth-completion frame prepared like [`load_eval_frame`]: its RGB, its `velodyne_raw`
+/// map (the full scan; also the native LiDAR for LiDAR scaling) and ground truth, cut to `crop`
+/// (cropped-set frames must already be that size). Returns the frame and its GT.
+pub fn load_completion_frame(
+    ds: &CompletionDataset,
+    frame: &CompletionFrame,
+    crop: ImageSize,
+    cfg: &DataConfig,
+) -> Result<(EvalFrame, DepthMap), TrainError> {
+    let sample = ds.read_sample(frame, Some(crop))?;
+    let gt = sample.gt_m.ok_or_else(|| {
+        TrainError::Config(format!("{frame} has no ground truth to validate against"))
+    })?;
+    let map = lidar_map_from_sparse(
+        &SparseDepth::from_depth_map(&sample.sparse_m),
+        ImageSize::new(cfg.input_hw[1], cfg.input_hw[0]),
+        cfg.lidar_alignment,
+        false,
+    )?;
+    let frame = eval_frame_from(&sample.image, &map, sample.sparse_m, cfg)?;
+    Ok((frame, gt))
 }
 
 /// The scale-0 scaled disparity (1/network depth, `disp_to_depth`'s first output) of `frame`,
@@ -184,6 +220,9 @@ pub enum Protocol {
 pub struct EvalSummary {
     /// `(protocol, summary)`.
     pub protocols: Vec<(Protocol, SplitSummary<EigenMetrics>)>,
+    /// Depth-completion metrics per protocol (completion validation only).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub completion: Vec<(Protocol, SplitSummary<CompletionMetrics>)>,
 }
 
 impl EvalSummary {
@@ -225,11 +264,7 @@ pub fn evaluate_with(
     metres_per_unit: f64,
 ) -> Result<EvalSummary, TrainError> {
     let sampler = BeamSampler::new(data.beams.clone())?;
-    let protocols = [
-        (Protocol::MedianGt, Scaling::MedianGt),
-        (Protocol::Metric, Scaling::Fixed(metres_per_unit as f32)),
-        (Protocol::MedianLidar, Scaling::MedianLidar),
-    ];
+    let protocols = protocol_scalings(metres_per_unit);
     let mut accs: Vec<MetricsAccumulator<EigenMetrics>> = protocols
         .iter()
         .map(|_| MetricsAccumulator::new())
@@ -249,10 +284,87 @@ pub fn evaluate_with(
             acc.push(id.clone(), ev);
         }
     }
-    let protocols = protocols
+    Ok(EvalSummary {
+        protocols: summaries(&protocols, &accs),
+        completion: Vec::new(),
+    })
+}
+
+/// The mean of each protocol's accumulator.
+fn summaries<M: fd_metrics::MetricSet>(
+    protocols: &[(Protocol, Scaling)],
+    accs: &[MetricsAccumulator<M>],
+) -> Vec<(Protocol, SplitSummary<M>)> {
+    protocols
         .iter()
-        .zip(&accs)
+        .zip(accs)
         .filter_map(|((p, _), acc)| acc.summary().map(|s| (*p, s)))
+        .collect()
+}
+
+/// The three protocols of [`evaluate_with`] and their Eigen scaling.
+fn protocol_scalings(metres_per_unit: f64) -> [(Protocol, Scaling); 3] {
+    [
+        (Protocol::MedianGt, Scaling::MedianGt),
+        (Protocol::Metric, Scaling::Fixed(metres_per_unit as f32)),
+        (Protocol::MedianLidar, Scaling::MedianLidar),
+    ]
+}
+
+/// Validation on depth-completion frames (e.g. the val selection), cut to `crop`: the Eigen
+/// metrics over every GT pixel (no Garg crop: the frames are already the benchmark's crop) and
+/// the completion metrics (RMSE/MAE mm, iRMSE/iMAE 1/km), for the three protocols. The
+/// completion metrics of the median-GT protocol are the official script's (its own median over
+/// `gt > 0.1`); the other two apply the Eigen evaluation's ratio (metres per unit, or
+/// median(LiDAR)/median(prediction)) without further scaling.
+pub fn evaluate_completion_with(
+    predict: &dyn Fn(&EvalFrame) -> Result<DepthMap, TrainError>,
+    ds: &CompletionDataset,
+    frames: &[CompletionFrame],
+    crop: ImageSize,
+    data: &DataConfig,
+    metres_per_unit: f64,
+) -> Result<EvalSummary, TrainError> {
+    let protocols = protocol_scalings(metres_per_unit);
+    let mut eigen: Vec<MetricsAccumulator<EigenMetrics>> = protocols
+        .iter()
+        .map(|_| MetricsAccumulator::new())
         .collect();
-    Ok(EvalSummary { protocols })
+    let mut completion: Vec<MetricsAccumulator<CompletionMetrics>> = protocols
+        .iter()
+        .map(|_| MetricsAccumulator::new())
+        .collect();
+    for f in frames {
+        let (frame, gt_m) = load_completion_frame(ds, f, crop, data)?;
+        let disp = predict(&frame)?;
+        let id = f.to_string();
+        let err = |e: fd_metrics::MetricsError| TrainError::Config(format!("{id}: {e}"));
+        let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
+        for (i, (p, scaling)) in protocols.iter().enumerate() {
+            let cfg = EigenConfig {
+                scaling: *scaling,
+                crop: CropRule::None,
+                ..EigenConfig::default()
+            };
+            let ev = eigen_metrics_from_disparity(&disp, &gt_m, Some(&frame.lidar_native_m), &cfg)
+                .map_err(err)?;
+            let (pred, median_scaling) = match p {
+                Protocol::MedianGt => (depth.clone(), true),
+                _ => (depth.scaled(ev.ratio), false),
+            };
+            let cfg = CompletionConfig {
+                median_scaling,
+                ..CompletionConfig::default()
+            };
+            completion[i].push(
+                id.clone(),
+                completion_metrics(&pred, &gt_m, &cfg).map_err(err)?,
+            );
+            eigen[i].push(id.clone(), ev);
+        }
+    }
+    Ok(EvalSummary {
+        protocols: summaries(&protocols, &eigen),
+        completion: summaries(&protocols, &completion),
+    })
 }

@@ -12,14 +12,15 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use fd_geom::{ImageSize, PdrWindow};
+use fd_kitti::completion::{CompletionDataset, CompletionFrame, CompletionSet, KITTI_CROP};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_nn::checkpoint::{Provenance, Stage};
-use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
+use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel, LidarInput};
 
 use crate::adam::Adam;
 use crate::data::{epoch_batches, DataConfig, Loader, TrainDataset};
-use crate::eval::{evaluate, EvalSummary, GtSource};
+use crate::eval::{evaluate, evaluate_completion_with, predict_disparity, EvalSummary, GtSource};
 use crate::losses::LossConfig;
 use crate::stage1::stage1_forward;
 use crate::warp::GridConvention;
@@ -127,6 +128,33 @@ impl OptimConfig {
     }
 }
 
+/// Depth-completion training: the KITTI depth-completion layout instead of split files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CompletionTraining {
+    /// The completion root (`data_depth_velodyne/`, `data_depth_annotated/`, `depth_selection/`);
+    /// RGB and calibration come from [`RunConfig::data_dir`] (KITTI raw).
+    pub root: PathBuf,
+    /// Bottom-centre crop `[height, width]` of every frame (the benchmark's 352×1216).
+    pub crop_hw: [usize; 2],
+}
+
+impl Default for CompletionTraining {
+    fn default() -> Self {
+        Self {
+            root: PathBuf::new(),
+            crop_hw: [KITTI_CROP.height, KITTI_CROP.width],
+        }
+    }
+}
+
+impl CompletionTraining {
+    /// The crop as a size.
+    pub fn crop(&self) -> ImageSize {
+        ImageSize::new(self.crop_hw[1], self.crop_hw[0])
+    }
+}
+
 /// One training run. `Default` is the official stage-1 run (paths empty).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -168,6 +196,10 @@ pub struct RunConfig {
     /// Keep only the newest this many checkpoints (0 = all). Each holds the networks and the
     /// Adam moments: about 0.5 GB for ResNet-18 stage 1.
     pub keep_checkpoints: usize,
+    /// Depth-completion mode: train on the layout's `train` drives (the full projected scan as
+    /// the LiDAR input, `train_split` optional and then a filter), validate on its val
+    /// selection (`val_split` is not used).
+    pub completion: Option<CompletionTraining>,
 }
 
 impl Default for RunConfig {
@@ -191,6 +223,7 @@ impl Default for RunConfig {
             resume: false,
             torch_threads: 0,
             keep_checkpoints: 3,
+            completion: None,
         }
     }
 }
@@ -353,6 +386,9 @@ fn save_checkpoint(
     meta.preprocessing.beams = state.config.data.beams.clone();
     meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
     meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
+    if state.config.completion.is_some() {
+        meta.preprocessing.lidar_input = LidarInput::FullScan;
+    }
     // The window the data pipeline used: without an explicit one, the official window scaled
     // to the input size (not the 192×640 default of the metadata type).
     meta.preprocessing.pdr_window = state
@@ -362,7 +398,10 @@ fn save_checkpoint(
         .unwrap_or_else(|| PdrWindow::official_for(ImageSize::new(input_hw[1], input_hw[0])));
     meta.provenance = Some(Provenance {
         kind: "trained".into(),
-        sources: vec![state.config.train_split.display().to_string()],
+        sources: vec![match &state.config.completion {
+            Some(c) => format!("KITTI depth completion {} (train)", c.root.display()),
+            None => state.config.train_split.display().to_string(),
+        }],
         note: Some(format!(
             "fd-train stage 1, metres per depth unit {}",
             state.config.loss.lidar.metres_per_unit()
@@ -381,12 +420,58 @@ fn save_checkpoint(
     )
 }
 
-fn val_frames(cfg: &RunConfig) -> Result<Vec<FrameRef>, TrainError> {
-    select_val_frames(
-        cfg.val_split.as_deref(),
-        &cfg.train_split,
-        cfg.val_max_frames,
-    )
+/// The validation set of a run.
+enum ValSet {
+    /// Frames of the validation split (KITTI raw).
+    Raw(Vec<FrameRef>),
+    /// Frames of a completion layout's val selection.
+    Completion {
+        ds: CompletionDataset,
+        frames: Vec<CompletionFrame>,
+        crop: ImageSize,
+    },
+}
+
+impl ValSet {
+    fn is_empty(&self) -> bool {
+        match self {
+            ValSet::Raw(f) => f.is_empty(),
+            ValSet::Completion { frames, .. } => frames.is_empty(),
+        }
+    }
+}
+
+fn val_set(cfg: &RunConfig) -> Result<ValSet, TrainError> {
+    let Some(c) = &cfg.completion else {
+        return Ok(ValSet::Raw(select_val_frames(
+            cfg.val_split.as_deref(),
+            &cfg.train_split,
+            cfg.val_max_frames,
+        )?));
+    };
+    let ds = CompletionDataset::new(&c.root, &cfg.data_dir);
+    let all = match ds.frames(CompletionSet::ValSelection) {
+        Ok(f) => f,
+        Err(fd_kitti::KittiError::Missing { path, .. }) => {
+            tracing::warn!(
+                "{}: no val selection, training without validation",
+                path.display()
+            );
+            Vec::new()
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let n = cfg.val_max_frames;
+    let frames = if n == 0 || all.len() <= n {
+        all
+    } else {
+        (0..n).map(|i| all[i * all.len() / n].clone()).collect()
+    };
+    Ok(ValSet::Completion {
+        ds,
+        frames,
+        crop: c.crop(),
+    })
 }
 
 /// The validation frames: at most `n` (0 = all) evenly spaced frames of `val_split`, which must
@@ -426,12 +511,23 @@ pub fn train(
     }
     std::fs::create_dir_all(&cfg.out_dir).map_err(|e| TrainError::io(&cfg.out_dir, e))?;
     let raw = KittiRaw::new(&cfg.data_dir);
-    let dataset = Arc::new(TrainDataset::from_split_file(
-        raw.clone(),
-        &cfg.train_split,
-        cfg.data.clone(),
-    )?);
-    let val = val_frames(cfg)?;
+    let dataset = Arc::new(match &cfg.completion {
+        None => TrainDataset::from_split_file(raw.clone(), &cfg.train_split, cfg.data.clone())?,
+        Some(c) => {
+            let only: Option<Vec<FrameRef>> = if cfg.train_split.as_os_str().is_empty() {
+                None
+            } else {
+                Some(read_split(&cfg.train_split)?.frames().cloned().collect())
+            };
+            TrainDataset::completion(
+                CompletionDataset::new(&c.root, &cfg.data_dir),
+                c.crop(),
+                only.as_deref(),
+                cfg.data.clone(),
+            )?
+        }
+    });
+    let val = val_set(cfg)?;
     let sched = cfg.optim.schedule();
     let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
     if per_epoch == 0 {
@@ -544,15 +640,26 @@ pub fn train(
                     || epoch_done
                     || finished)
             {
-                let summary = evaluate(
-                    &model.nets,
-                    &raw,
-                    &val,
-                    &cfg.data,
-                    cfg.val_gt,
-                    cfg.loss.lidar.metres_per_unit(),
-                    device,
-                )?;
+                let mpu = cfg.loss.lidar.metres_per_unit();
+                let summary = match &val {
+                    ValSet::Raw(frames) => evaluate(
+                        &model.nets,
+                        &raw,
+                        frames,
+                        &cfg.data,
+                        cfg.val_gt,
+                        mpu,
+                        device,
+                    )?,
+                    ValSet::Completion { ds, frames, crop } => evaluate_completion_with(
+                        &|f| predict_disparity(&model.nets, f, device),
+                        ds,
+                        frames,
+                        *crop,
+                        &cfg.data,
+                        mpu,
+                    )?,
+                };
                 let line = serde_json::json!({"step": state.step, "val": summary});
                 append_line(&cfg.out_dir.join("val.jsonl"), &line.to_string())?;
                 val_report = Some(summary.clone());

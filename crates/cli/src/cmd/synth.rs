@@ -24,6 +24,32 @@ pub fn run(args: SynthArgs) -> Result<()> {
         drive.drive,
         args.out.display()
     );
+    if let Some(out) = &args.completion {
+        let mut opts = fd_synth::completion::CompletionLayoutOptions::for_drive(&drive);
+        if let Some(crop) = &args.crop {
+            opts = opts.with_crop(crate::args::parse_size(crop)?);
+        }
+        let opts = opts.with_train_neighbours();
+        let pb = crate::progress::bar(0, "camera frames");
+        let layout =
+            fd_synth::completion::write_completion_layout(&drive, out, &opts, &|done, total| {
+                pb.set_length(total as u64);
+                pb.set_position(done as u64);
+            })
+            .with_context(|| format!("writing the completion layout to {}", out.display()))?;
+        pb.finish_and_clear();
+        println!(
+            "wrote the depth-completion layout to {} ({} train, {} val, {} val-selection, {} test \
+             frames, crop {}); RGB and calibration of train/val stay in {}",
+            out.display(),
+            layout.train.len(),
+            layout.val.len(),
+            layout.selection.len(),
+            layout.test.len(),
+            opts.crop,
+            args.out.display()
+        );
+    }
     Ok(())
 }
 

@@ -139,6 +139,9 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     if let Some(v) = args.seed {
         cfg.seed = v;
     }
+    if let Some(root) = &args.completion_root {
+        cfg.completion.get_or_insert_with(Default::default).root = root.clone();
+    }
     Ok(cfg)
 }
 
@@ -153,9 +156,18 @@ pub fn run(args: TrainArgs) -> Result<()> {
         return Ok(());
     }
     anyhow::ensure!(
-        !cfg.data_dir.as_os_str().is_empty() && !cfg.train_split.as_os_str().is_empty(),
-        "give the data root and the training split (--data, --split, or a --config)"
+        !cfg.data_dir.as_os_str().is_empty()
+            && (!cfg.train_split.as_os_str().is_empty() || cfg.completion.is_some()),
+        "give the data root and the training split (--data, --split, or a --config), or \
+         --data and --completion-root for depth completion"
     );
+    if let Some(c) = &cfg.completion {
+        anyhow::ensure!(
+            c.root.is_dir(),
+            "completion root {} is not a folder",
+            c.root.display()
+        );
+    }
     anyhow::ensure!(
         cfg.data_dir.is_dir(),
         "data root {} is not a folder",
@@ -173,7 +185,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             .map_or_else(|| "none".into(), |p| p.display().to_string())
     );
     println!(
-        "logs: {0}/train_log.csv, {0}/loss_curve.png",
+        "logs: {0}/log.csv, {0}/val.jsonl, {0}/loss_curve.png",
         cfg.out_dir.display()
     );
     Ok(())
@@ -225,6 +237,12 @@ pub(crate) fn with_progress(
                 line(Protocol::Metric),
                 line(Protocol::MedianLidar)
             ));
+            for (p, s) in &val.completion {
+                pb.println(format!(
+                    "step {} completion {p:?}: RMSE {:.0} mm  MAE {:.0} mm  iRMSE {:.2} 1/km  iMAE {:.2} 1/km",
+                    r.step, s.mean.rmse_mm, s.mean.mae_mm, s.mean.irmse_per_km, s.mean.imae_per_km
+                ));
+            }
         }
         if let Some(ck) = &r.checkpoint {
             pb.println(format!("step {} checkpoint {}", r.step, ck.display()));
