@@ -491,6 +491,9 @@ pub struct TrainArgs {
     /// About N random LiDAR points instead of beams.
     #[arg(long)]
     pub random: Option<usize>,
+    /// The whole 64-beam scan as the LiDAR input (no sub-sampling; recorded in the checkpoint).
+    #[arg(long, conflicts_with_all = ["beams", "rows", "random"])]
+    pub full_scan: bool,
     /// torchvision ImageNet ResNet `.pth` to initialise the encoders from.
     #[arg(long)]
     pub imagenet: Option<PathBuf>,

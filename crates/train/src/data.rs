@@ -33,7 +33,7 @@ use fd_geom::{
 use fd_kitti::completion::{k_of_projection, CompletionDataset, CompletionFrame, CropWindow};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
-use fd_nn::PerScale;
+use fd_nn::{LidarInput, PerScale};
 
 use crate::batch::{PerFrame, TrainBatch};
 use crate::TrainError;
@@ -100,6 +100,9 @@ pub struct DataConfig {
     pub resize: ResizeFilter,
     /// Simulated LiDAR: which points of the raw scan are kept (official: 4 beams).
     pub beams: BeamSelection,
+    /// `full_scan`: the whole scan is the LiDAR input and `beams` is ignored (64-beam input;
+    /// completion runs always are).
+    pub lidar_input: LidarInput,
     /// LiDAR-to-image placement (official: pad then max-pool).
     pub lidar_alignment: LidarAlignment,
     /// PDR neighbourhood.
@@ -125,6 +128,7 @@ impl Default for DataConfig {
             jitter: JitterConfig::default(),
             resize: ResizeFilter::default(),
             beams: BeamSelection::default(),
+            lidar_input: LidarInput::SampledScan,
             lidar_alignment: LidarAlignment::Pad,
             pdr_mode: PdrMode::Stencil,
             pdr_window: None,
@@ -489,8 +493,11 @@ impl TrainDataset {
             let map = match (&self.source, completion_map) {
                 (Source::Raw { sampler }, _) => {
                     let scan = self.raw.read_velodyne(&f.drive, f.frame)?;
-                    let sparse = sampler.sample(&scan.cloud);
-                    lidar_map(&sparse, &image_from_velo, native_size, &map_opts, flipped)?
+                    let cloud = match self.cfg.lidar_input {
+                        LidarInput::SampledScan => sampler.sample(&scan.cloud),
+                        LidarInput::FullScan => scan.cloud,
+                    };
+                    lidar_map(&cloud, &image_from_velo, native_size, &map_opts, flipped)?
                 }
                 (Source::Completion { .. }, Some(native_map)) => lidar_map_from_sparse(
                     &native_map,

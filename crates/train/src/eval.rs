@@ -19,7 +19,7 @@ use fd_metrics::{
 use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
 use fd_nn::layers::resize_bilinear;
 use fd_nn::nets::DepthInput;
-use fd_nn::FusionNets;
+use fd_nn::{FusionNets, LidarInput};
 
 use crate::data::DataConfig;
 use crate::TrainError;
@@ -51,7 +51,8 @@ pub struct EvalFrame {
     pub native_size: ImageSize,
 }
 
-/// Reads and preprocesses `frame` like a training sample without augmentation.
+/// Reads and preprocesses `frame` like a training sample without augmentation (`sampler` is
+/// not used for a [`LidarInput::FullScan`] configuration).
 pub fn load_eval_frame(
     raw: &KittiRaw,
     frame: &FrameRef,
@@ -63,7 +64,10 @@ pub fn load_eval_frame(
     let calib = raw.calibration(frame.drive.date())?;
     let image_from_velo = calib.image_from_velo(frame.camera)?;
     let scan = raw.read_velodyne(&frame.drive, frame.frame)?;
-    let sparse = sampler.sample(&scan.cloud);
+    let sparse = match cfg.lidar_input {
+        LidarInput::SampledScan => sampler.sample(&scan.cloud),
+        LidarInput::FullScan => scan.cloud,
+    };
     let opts = LidarMapOptions {
         net_size: ImageSize::new(cfg.input_hw[1], cfg.input_hw[0]),
         alignment: cfg.lidar_alignment,

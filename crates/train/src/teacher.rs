@@ -65,6 +65,7 @@ pub fn data_config_for(meta: &CheckpointMeta, base: &DataConfig) -> DataConfig {
     DataConfig {
         input_hw: meta.input_hw,
         beams: p.beams.clone(),
+        lidar_input: p.lidar_input,
         lidar_alignment: p.lidar_alignment,
         pdr_mode: p.pdr_mode,
         pdr_window: Some(p.pdr_window),

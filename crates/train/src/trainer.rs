@@ -386,9 +386,11 @@ fn save_checkpoint(
     meta.preprocessing.beams = state.config.data.beams.clone();
     meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
     meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
-    if state.config.completion.is_some() {
-        meta.preprocessing.lidar_input = LidarInput::FullScan;
-    }
+    meta.preprocessing.lidar_input = if state.config.completion.is_some() {
+        LidarInput::FullScan
+    } else {
+        state.config.data.lidar_input
+    };
     // The window the data pipeline used: without an explicit one, the official window scaled
     // to the input size (not the 192×640 default of the metadata type).
     meta.preprocessing.pdr_window = state

@@ -172,3 +172,33 @@ fn completion_training_lowers_the_error_on_the_val_selection() {
     );
     assert!(a.rmse_mm < b.rmse_mm, "{} → {}", b.rmse_mm, a.rmse_mm);
 }
+
+#[test]
+fn full_scan_runs_feed_every_point_of_the_raw_scan() {
+    use fd_geom::BeamSampler;
+    use fd_kitti::KittiRaw;
+    use fd_train::eval::load_eval_frame;
+    let tmp = tempfile::tempdir().unwrap();
+    let drive = synth::drive(&tmp.path().join("raw"), 8, 384, 128);
+    let mut cfg = synth::run_config(&drive, &tmp.path().join("run"), [64, 192]);
+    let raw = KittiRaw::new(&drive.root);
+    let dataset = |cfg: &RunConfig| {
+        TrainDataset::from_split_file(raw.clone(), &cfg.train_split, cfg.data.clone()).unwrap()
+    };
+    let pixels = |v: &[f32]| v.iter().filter(|&&d| d > 0.0).count();
+    let sampled = dataset(&cfg).sample(0, 3, 0).unwrap();
+    cfg.data.lidar_input = LidarInput::FullScan;
+    let full_ds = dataset(&cfg);
+    let full = full_ds.sample(0, 3, 0).unwrap();
+    let (n4, n64) = (pixels(&sampled.lidar_div100), pixels(&full.lidar_div100));
+    assert!(n64 > 3 * n4, "4 beams {n4} pixels, full scan {n64}");
+    // Evaluation preprocesses the same way (no flip there: compare with an unflipped draw).
+    let unflipped = (0..64)
+        .map(|seed| full_ds.sample(0, seed, 0).unwrap())
+        .find(|s| !s.flipped)
+        .expect("an unflipped draw");
+    let sampler = BeamSampler::new(cfg.data.beams.clone()).unwrap();
+    let frame = load_eval_frame(&raw, &full_ds.frames()[0], &cfg.data, &sampler).unwrap();
+    let eval_map: Vec<f32> = Vec::try_from(frame.lidar_div100.flatten(0, -1)).unwrap();
+    assert_eq!(eval_map, unflipped.lidar_div100);
+}

@@ -191,10 +191,15 @@ pub(crate) fn evaluate_model(
     let (refined, units) = depth_units(model, meta);
     let sampler = BeamSampler::new(data_cfg.beams.clone())?;
     let gt_source = super::train::gt_source(opts.gt_source);
-    let gdc_params = opts.gdc.then(|| match data_cfg.beams {
-        fd_geom::sparsify::BeamSelection::Random { .. } => fd_gdc::GdcParams::fusiondepth_random(),
-        _ => fd_gdc::GdcParams::fusiondepth_beams(),
-    });
+    let gdc_params = opts
+        .gdc
+        .then(|| match (data_cfg.lidar_input, &data_cfg.beams) {
+            (fd_nn::LidarInput::FullScan, _) => fd_gdc::GdcParams::completion(),
+            (_, fd_geom::sparsify::BeamSelection::Random { .. }) => {
+                fd_gdc::GdcParams::fusiondepth_random()
+            }
+            _ => fd_gdc::GdcParams::fusiondepth_beams(),
+        });
     if let Some(dir) = opts.images {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

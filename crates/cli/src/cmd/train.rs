@@ -130,6 +130,9 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     } else if let Some(preset) = args.beams {
         cfg.data.beams = BeamSelection::Rows(super::sparsify::preset_rows(preset));
     }
+    if args.full_scan {
+        cfg.data.lidar_input = fd_nn::LidarInput::FullScan;
+    }
     if let Some(v) = &args.imagenet {
         cfg.model.imagenet = Some(v.clone());
     }
