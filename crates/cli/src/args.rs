@@ -322,8 +322,9 @@ pub struct EvalArgs {
     /// metrics (use `--scaling none` for the benchmark's metric protocol).
     #[arg(long, conflicts_with_all = ["gt", "data", "split"])]
     pub completion_root: Option<PathBuf>,
-    /// A checkpoint folder (ours, or an official `.pth` folder) to evaluate over `--split` (with
-    /// `--data`), or over the val selection of `--completion-root`.
+    /// A checkpoint folder (ours, a training run's folder for its newest checkpoint, or an
+    /// official `.pth` folder) to evaluate over `--split` (with `--data`), or over the val
+    /// selection of `--completion-root`.
     #[arg(long, conflicts_with = "pred")]
     pub model: Option<PathBuf>,
     /// KITTI raw root (with `--model`).
@@ -594,8 +595,9 @@ pub enum PlyFrameArg {
 /// Model-side inference settings shared by `infer` and `export-detection`.
 #[derive(Debug, Args, Clone)]
 pub struct PredictArgs {
-    /// A checkpoint folder (ours, or an official `.pth` folder); its metadata fixes the
-    /// preprocessing (resolution, PDR, LiDAR alignment, metric scale).
+    /// A checkpoint folder (ours, a training run's folder for its newest checkpoint, or an
+    /// official `.pth` folder); its metadata fixes the preprocessing (resolution, PDR, LiDAR
+    /// input and alignment, metric scale).
     #[arg(long)]
     pub model: PathBuf,
     /// Sub-sample dense scans to the checkpoint's training beams (e.g. 64 → 4) before use.

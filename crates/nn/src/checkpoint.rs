@@ -453,7 +453,12 @@ impl FusionModel {
     /// detected architecture, `height`/`width` from `encoder.pth` (192×640 when absent), the
     /// official preprocessing, stage 2 when a refine decoder is present. This is what `infer`
     /// needs to run without flags.
+    ///
+    /// A training run's folder (or its `checkpoints/` folder) stands for its newest checkpoint,
+    /// the one its `LATEST` file names (see [`resolve_checkpoint_dir`]).
     pub fn load_any(dir: &Path, device: Device) -> Result<(Self, CheckpointMeta), NnError> {
+        let resolved = resolve_checkpoint_dir(dir);
+        let dir = resolved.as_path();
         if dir.join(META_FILE).is_file() {
             return Self::from_checkpoint(dir, device);
         }
@@ -640,6 +645,27 @@ impl Default for Preprocessing {
     }
 }
 
+/// The file a training run's `checkpoints/` folder names its newest checkpoint in.
+pub const LATEST_FILE: &str = "LATEST";
+
+/// The checkpoint folder `path` stands for: `path` itself when it holds `checkpoint.json` (or
+/// is anything else), else the checkpoint named by `path/LATEST` or `path/checkpoints/LATEST`
+/// (a run folder), when that names a checkpoint folder.
+pub fn resolve_checkpoint_dir(path: &Path) -> PathBuf {
+    if path.join(META_FILE).is_file() {
+        return path.to_path_buf();
+    }
+    for dir in [path.to_path_buf(), path.join("checkpoints")] {
+        if let Ok(name) = std::fs::read_to_string(dir.join(LATEST_FILE)) {
+            let candidate = dir.join(name.trim());
+            if !name.trim().is_empty() && candidate.join(META_FILE).is_file() {
+                return candidate;
+            }
+        }
+    }
+    path.to_path_buf()
+}
+
 /// Where a checkpoint's weights came from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -727,6 +753,25 @@ impl CheckpointMeta {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn run_folders_resolve_to_their_latest_checkpoint() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = tmp.path().join("run");
+        let ckpts = run.join("checkpoints");
+        let step = ckpts.join("step_00000002");
+        std::fs::create_dir_all(&step).unwrap();
+        // Nothing names a checkpoint yet: every path stands for itself.
+        assert_eq!(resolve_checkpoint_dir(&run), run);
+        std::fs::write(step.join(META_FILE), "{}").unwrap();
+        std::fs::write(ckpts.join(LATEST_FILE), "step_00000002\n").unwrap();
+        assert_eq!(resolve_checkpoint_dir(&run), step);
+        assert_eq!(resolve_checkpoint_dir(&ckpts), step);
+        assert_eq!(resolve_checkpoint_dir(&step), step);
+        // A stale LATEST (its checkpoint pruned) is not followed.
+        std::fs::write(ckpts.join(LATEST_FILE), "step_00000009").unwrap();
+        assert_eq!(resolve_checkpoint_dir(&run), run);
+    }
+
     use super::*;
 
     #[test]

@@ -297,7 +297,7 @@ pub struct TrainState {
 
 pub(crate) const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 pub(crate) const STATE_FILE: &str = "train_state.json";
-const LATEST_FILE: &str = "LATEST";
+use fd_nn::checkpoint::LATEST_FILE;
 
 /// The checkpoint folder of the run.
 pub fn checkpoints_dir(out_dir: &Path) -> PathBuf {
