@@ -1,25 +1,9 @@
 //! End-to-end tests of the `fusiondepth` binary on a small synthetic drive.
 
 use std::path::Path;
-use std::process::{Command, Output};
+mod common;
 
-fn fusiondepth(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fusiondepth"))
-        .args(args)
-        .env("FUSIONDEPTH_LOG", "error")
-        .output()
-        .expect("running fusiondepth")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = fusiondepth(args);
-    assert!(
-        out.status.success(),
-        "fusiondepth {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
+use common::{fusiondepth, ok, refs, s};
 
 /// `fusiondepth synth` into `data`: `frames` frames of `width`×`height`.
 fn synth(data: &Path, frames: u32, seed: u64, width: u32, height: u32) {
@@ -36,10 +20,6 @@ fn synth(data: &Path, frames: u32, seed: u64, width: u32, height: u32) {
         "--height",
         &height.to_string(),
     ]);
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
 }
 
 #[test]
@@ -862,8 +842,4 @@ fn train_in_depth_completion_mode_on_a_synthetic_layout() {
         err.contains("1216x352") || err.contains("1216×352"),
         "{err}"
     );
-}
-
-fn refs(v: &[String]) -> Vec<&str> {
-    v.iter().map(String::as_str).collect()
 }

@@ -5,33 +5,13 @@
 //! file per frame; a broken velodyne_raw PNG fails its frame by name and the rest are written.
 
 use std::path::Path;
-use std::process::{Command, Output};
+mod common;
+
+use common::{fusiondepth, ok, s};
 
 use fd_kitti::completion::{submission_file_name, CompletionSet};
 use fd_nn::checkpoint::Stage;
-use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel, LidarInput};
-
-fn fusiondepth(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fusiondepth"))
-        .args(args)
-        .env("FUSIONDEPTH_LOG", "error")
-        .output()
-        .expect("running fusiondepth")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = fusiondepth(args);
-    assert!(
-        out.status.success(),
-        "fusiondepth {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf-8 temp path")
-}
+use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel, LidarInput};
 
 /// The summary means of an `eval --json` report.
 fn means(json: &Path) -> serde_json::Value {
@@ -78,13 +58,7 @@ fn infer_and_eval_on_a_completion_layout() {
     .unwrap();
     let root = s(&layout.root);
 
-    let arch = Architecture {
-        backbone: Backbone::ResNet18,
-        fusion: Fusion::Feature,
-        pose: false,
-        pose_pdr: false,
-        refine: false,
-    };
+    let arch = Architecture::depth_only(Fusion::Feature);
     let model = tmp.path().join("ckpt");
     let mut meta = CheckpointMeta::new(arch, [64, 192], Stage::Stage1);
     meta.preprocessing.lidar_input = LidarInput::FullScan;

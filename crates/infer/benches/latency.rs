@@ -21,12 +21,12 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use fd_gdc::GdcParams;
 use fd_infer::{
     load_completion_frame, BeamMode, CompletionSink, FrameSource, FrameWriter, OutputOptions,
-    PredictionSink, Predictor, PredictorOptions, StageTimings,
+    Prediction, PredictionSink, Predictor, PredictorOptions, PreparedFrame, StageTimings,
 };
 use fd_kitti::completion::{SubmissionWriter, KITTI_CROP};
 use fd_kitti::{Camera, DriveId, FrameRef, KittiRaw};
 use fd_nn::checkpoint::Stage;
-use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
+use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel};
 use fd_synth::completion::{write_completion_layout, CompletionLayoutOptions};
 use fd_synth::{generate_drive, SynthConfig, SynthDrive};
 
@@ -51,13 +51,7 @@ fn setup() -> Setup {
         ..SynthConfig::default()
     };
     let drive = generate_drive(&cfg, &tmp.path().join("kitti"), &|_, _| ()).expect("drive");
-    let arch = Architecture {
-        backbone: Backbone::ResNet18,
-        fusion: Fusion::Feature,
-        pose: false,
-        pose_pdr: false,
-        refine: false,
-    };
+    let arch = Architecture::depth_only(Fusion::Feature);
     let ckpt = tmp.path().join("ckpt");
     tch::manual_seed(0);
     FusionModel::new(arch, tch::Device::Cpu)
@@ -130,69 +124,19 @@ fn latency(c: &mut Criterion, setup: &Setup) {
     };
     let writer = FrameWriter::new(tmp.path().join("out"), OutputOptions::all());
 
-    let input = source.clone().load().expect("frame");
-    let prepared = pred.prepare(input.clone()).expect("prepare");
-    let (disp, mpu) = pred.network_disparity(&prepared).expect("network");
-    let base = pred.predict_prepared(prepared.clone()).expect("predict");
-
-    let mut g = c.benchmark_group("latency_640x192");
-    g.sample_size(10)
-        .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(4));
-    g.bench_function("read", |b| b.iter(|| source.clone().load().expect("read")));
-    g.bench_function("preprocess", |b| {
-        b.iter(|| pred.prepare(input.clone()).expect("prepare"))
-    });
-    g.bench_function("network", |b| {
-        b.iter(|| pred.network_disparity(&prepared).expect("network"))
-    });
-    g.bench_function("upsample", |b| {
-        b.iter(|| {
-            pred.finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
-                .expect("finish")
-        })
-    });
-    g.bench_function("gdc", |b| {
-        b.iter(|| {
-            pred_gdc
-                .finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
-                .expect("gdc")
-        })
-    });
-    g.bench_function("write_all", |b| {
-        b.iter(|| {
-            let mut p = base.clone();
-            writer.write(&mut p).expect("write")
-        })
-    });
-    let mut sums = StageTimings::default();
-    let mut sums_gdc = StageTimings::default();
-    let (mut n, mut n_gdc) = (0u32, 0u32);
-    g.bench_function("end_to_end", |b| {
-        b.iter(|| {
-            let mut p = pred
-                .predict(source.clone().load().expect("read"))
-                .expect("predict");
-            writer.write(&mut p).expect("write");
-            sums.add(&p.timings);
-            n += 1;
-        })
-    });
-    g.bench_function("end_to_end_gdc", |b| {
-        b.iter(|| {
-            let mut p = pred_gdc
-                .predict(source.clone().load().expect("read"))
-                .expect("predict");
-            writer.write(&mut p).expect("write");
-            sums_gdc.add(&p.timings);
-            n_gdc += 1;
-        })
-    });
-    g.finish();
-    print_stages(
-        "latency_640x192",
-        [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)],
-        threads,
+    stage_benches(
+        c,
+        &FrameBench {
+            group: "latency_640x192",
+            write_name: "write_all",
+            pred: &pred,
+            pred_gdc: &pred_gdc,
+            read: &|| source.clone().load().expect("read"),
+            prepare: &|p, input| p.prepare(input).expect("prepare"),
+            predict: &|p, input| p.predict(input).expect("predict"),
+            sink: &writer,
+            threads,
+        },
     );
 }
 
@@ -247,68 +191,89 @@ fn completion_latency(c: &mut Criterion, setup: &Setup) {
         "completion frame: {} LiDAR pixels in the 1216x352 crop, {} in the 640x192 map",
         prepared.lidar_points, prepared.lidar_pixels_net
     );
-    let (disp, mpu) = pred.network_disparity(&prepared).expect("network");
-    let base = pred.predict_prepared(prepared.clone()).expect("predict");
+    stage_benches(
+        c,
+        &FrameBench {
+            group: "completion_1216x352",
+            write_name: "write_submission",
+            pred: &pred,
+            pred_gdc: &pred_gdc,
+            read: &|| load_completion_frame(&ds, &frame).expect("read"),
+            prepare: &|p, input| p.prepare_sparse(input).expect("prepare"),
+            predict: &|p, input| p.predict_sparse(input).expect("predict"),
+            sink: &sink,
+            threads,
+        },
+    );
+}
 
-    let mut g = c.benchmark_group("completion_1216x352");
+/// One kind of frame: how it is read, preprocessed, predicted end to end and written.
+struct FrameBench<'a, I> {
+    group: &'static str,
+    write_name: &'static str,
+    pred: &'a Predictor,
+    pred_gdc: &'a Predictor,
+    read: &'a dyn Fn() -> I,
+    prepare: &'a dyn Fn(&Predictor, I) -> PreparedFrame,
+    predict: &'a dyn Fn(&Predictor, I) -> Prediction,
+    sink: &'a dyn PredictionSink,
+    threads: i32,
+}
+
+/// Each stage on its own (read, preprocess, network, upsample, GDC, write), then the whole
+/// chain with and without GDC, whose mean stage times are printed.
+fn stage_benches<I: Clone>(c: &mut Criterion, f: &FrameBench<'_, I>) {
+    let input = (f.read)();
+    let prepared = (f.prepare)(f.pred, input.clone());
+    let (disp, mpu) = f.pred.network_disparity(&prepared).expect("network");
+    let base = f.pred.predict_prepared(prepared.clone()).expect("predict");
+
+    let mut g = c.benchmark_group(f.group);
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(4));
-    g.bench_function("read", |b| {
-        b.iter(|| load_completion_frame(&ds, &frame).expect("read"))
-    });
+    g.bench_function("read", |b| b.iter(|| (f.read)()));
     g.bench_function("preprocess", |b| {
-        b.iter(|| pred.prepare_sparse(input.clone()).expect("prepare"))
+        b.iter(|| (f.prepare)(f.pred, input.clone()))
     });
     g.bench_function("network", |b| {
-        b.iter(|| pred.network_disparity(&prepared).expect("network"))
+        b.iter(|| f.pred.network_disparity(&prepared).expect("network"))
     });
-    g.bench_function("upsample", |b| {
-        b.iter(|| {
-            pred.finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
-                .expect("finish")
-        })
-    });
-    g.bench_function("gdc", |b| {
-        b.iter(|| {
-            pred_gdc
-                .finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
-                .expect("gdc")
-        })
-    });
-    g.bench_function("write_submission", |b| {
+    for (name, p) in [("upsample", f.pred), ("gdc", f.pred_gdc)] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                p.finish(prepared.clone(), disp.clone(), mpu, StageTimings::default())
+                    .expect(name)
+            })
+        });
+    }
+    g.bench_function(f.write_name, |b| {
         b.iter(|| {
             let mut p = base.clone();
-            sink.write(&mut p).expect("write")
+            f.sink.write(&mut p).expect("write")
         })
     });
-    let mut sums = StageTimings::default();
-    let mut sums_gdc = StageTimings::default();
-    let (mut n, mut n_gdc) = (0u32, 0u32);
-    g.bench_function("end_to_end", |b| {
-        b.iter(|| {
-            let input = load_completion_frame(&ds, &frame).expect("read");
-            let mut p = pred.predict_sparse(input).expect("predict");
-            sink.write(&mut p).expect("write");
-            sums.add(&p.timings);
-            n += 1;
-        })
-    });
-    g.bench_function("end_to_end_gdc", |b| {
-        b.iter(|| {
-            let input = load_completion_frame(&ds, &frame).expect("read");
-            let mut p = pred_gdc.predict_sparse(input).expect("predict");
-            sink.write(&mut p).expect("write");
-            sums_gdc.add(&p.timings);
-            n_gdc += 1;
-        })
-    });
+    let mut runs = [
+        ("no GDC", StageTimings::default(), 0u32),
+        ("GDC", StageTimings::default(), 0u32),
+    ];
+    for ((label, sums, n), p) in runs.iter_mut().zip([f.pred, f.pred_gdc]) {
+        let name = if *label == "GDC" {
+            "end_to_end_gdc"
+        } else {
+            "end_to_end"
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut out = (f.predict)(p, (f.read)());
+                f.sink.write(&mut out).expect("write");
+                sums.add(&out.timings);
+                *n += 1;
+            })
+        });
+    }
     g.finish();
-    print_stages(
-        "completion_1216x352",
-        [("no GDC", sums, n), ("GDC", sums_gdc, n_gdc)],
-        threads,
-    );
+    print_stages(f.group, runs, f.threads);
 }
 
 criterion_group!(benches, all);

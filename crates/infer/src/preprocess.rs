@@ -107,18 +107,18 @@ impl FrameInput {
     }
 
     fn image_label(&self) -> String {
-        self.image_path.as_ref().map_or_else(
-            || format!("{} (image)", self.name),
-            |p| p.display().to_string(),
-        )
+        input_label(&self.image_path, &self.name, "image")
     }
 
     fn scan_label(&self) -> String {
-        self.scan_path.as_ref().map_or_else(
-            || format!("{} (LiDAR scan)", self.name),
-            |p| p.display().to_string(),
-        )
+        input_label(&self.scan_path, &self.name, "LiDAR scan")
     }
+}
+
+/// An input's file, or `name (what)` for an in-memory one, for messages.
+fn input_label(path: &Option<PathBuf>, name: &str, what: &str) -> String {
+    path.as_ref()
+        .map_or_else(|| format!("{name} ({what})"), |p| p.display().to_string())
 }
 
 /// One depth-completion frame as it comes in: native RGB, the LiDAR already projected into it
@@ -163,21 +163,16 @@ impl SparseFrameInput {
         }
     }
 
-    fn label(path: &Option<PathBuf>, name: &str, what: &str) -> String {
-        path.as_ref()
-            .map_or_else(|| format!("{name} ({what})"), |p| p.display().to_string())
-    }
-
     fn image_label(&self) -> String {
-        Self::label(&self.image_path, &self.name, "image")
+        input_label(&self.image_path, &self.name, "image")
     }
 
     fn sparse_label(&self) -> String {
-        Self::label(&self.sparse_path, &self.name, "sparse depth")
+        input_label(&self.sparse_path, &self.name, "sparse depth")
     }
 
     fn intrinsics_label(&self) -> String {
-        Self::label(&self.intrinsics_path, &self.name, "intrinsics")
+        input_label(&self.intrinsics_path, &self.name, "intrinsics")
     }
 }
 

@@ -64,6 +64,20 @@ pub struct Architecture {
     pub refine: bool,
 }
 
+impl Architecture {
+    /// Only the depth network (ResNet-18 encoders, `fusion`): what inference needs, without
+    /// PoseNet or RefineNet.
+    pub fn depth_only(fusion: Fusion) -> Self {
+        Self {
+            backbone: Backbone::ResNet18,
+            fusion,
+            pose: false,
+            pose_pdr: false,
+            refine: false,
+        }
+    }
+}
+
 impl Default for Architecture {
     /// The official FusionDepth ResNet-18 setup with all networks.
     fn default() -> Self {

@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use fd_infer::{Predictor, PredictorOptions};
 use fd_kitti::{Camera, DriveId, FrameRef, KittiRaw};
 use fd_nn::checkpoint::Stage;
-use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel};
+use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel};
 use fd_synth::{generate_drive, SynthConfig, SynthDrive};
 use tch::Device;
 
@@ -68,13 +68,7 @@ pub fn fixture() -> &'static Fixture {
             ..SynthConfig::default()
         };
         let drive = generate_drive(&cfg, &root.join("kitti"), &|_, _| ()).expect("synthetic drive");
-        let arch = Architecture {
-            backbone: Backbone::ResNet18,
-            fusion: Fusion::Feature,
-            pose: false,
-            pose_pdr: false,
-            refine: false,
-        };
+        let arch = Architecture::depth_only(Fusion::Feature);
         let stage1 = root.join("ckpt_stage1");
         save(&stage1, arch, Stage::Stage1, 5);
         let stage2 = root.join("ckpt_stage2");
