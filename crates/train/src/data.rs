@@ -701,14 +701,15 @@ pub fn epoch_batches(n: usize, batch_size: usize, seed: u64, epoch: u64) -> Vec<
 }
 
 /// A background thread that builds the batches of one epoch in order, each batch's samples in
-/// parallel (rayon), keeping up to `prefetch` batches ready.
+/// parallel (rayon), keeping up to `prefetch` batches ready. `T` is what one batch becomes:
+/// a [`TrainBatch`] for stage 1, the batch and its teachers for stage 2.
 #[derive(Debug)]
-pub struct Loader {
-    rx: Receiver<Result<TrainBatch, TrainError>>,
+pub struct Loader<T = TrainBatch> {
+    rx: Receiver<Result<T, TrainError>>,
     handle: Option<JoinHandle<()>>,
 }
 
-impl Loader {
+impl Loader<TrainBatch> {
     /// Starts loading `batches` (from [`epoch_batches`]) of `dataset` for `epoch`.
     pub fn start(
         dataset: Arc<TrainDataset>,
@@ -716,23 +717,42 @@ impl Loader {
         seed: u64,
         epoch: u64,
     ) -> Result<Self, TrainError> {
+        Self::start_with(
+            dataset,
+            batches,
+            "fd-train",
+            move |ds, i| ds.sample(i, seed, epoch),
+            |cfg, samples| collate(&samples, cfg),
+        )
+    }
+}
+
+impl<T: Send + 'static> Loader<T> {
+    /// Starts loading `batches` of `dataset`: `item` builds one sample's part (in parallel),
+    /// `assemble` turns a batch's parts into a `T`. Threads are named `<name>-loader` and
+    /// `<name>-data-N`. Loading stops after the first failed batch, which is delivered.
+    pub fn start_with<S: Send>(
+        dataset: Arc<TrainDataset>,
+        batches: Vec<Vec<usize>>,
+        name: &str,
+        item: impl Fn(&TrainDataset, usize) -> Result<S, TrainError> + Send + Sync + 'static,
+        assemble: impl Fn(&DataConfig, Vec<S>) -> Result<T, TrainError> + Send + 'static,
+    ) -> Result<Self, TrainError> {
         let cfg = dataset.config().clone();
         let (tx, rx) = sync_channel(cfg.prefetch.max(1));
+        let data_name = format!("{name}-data");
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.workers)
-            .thread_name(|i| format!("fd-train-data-{i}"))
+            .thread_name(move |i| format!("{data_name}-{i}"))
             .build()
             .map_err(|e| TrainError::Loader(e.to_string()))?;
         let handle = std::thread::Builder::new()
-            .name("fd-train-loader".into())
+            .name(format!("{name}-loader"))
             .spawn(move || {
                 for idx in batches {
-                    let samples: Result<Vec<TrainSample>, TrainError> = pool.install(|| {
-                        idx.par_iter()
-                            .map(|&i| dataset.sample(i, seed, epoch))
-                            .collect()
-                    });
-                    let batch = samples.and_then(|s| collate(&s, &cfg));
+                    let parts: Result<Vec<S>, TrainError> =
+                        pool.install(|| idx.par_iter().map(|&i| item(&dataset, i)).collect());
+                    let batch = parts.and_then(|p| assemble(&cfg, p));
                     let failed = batch.is_err();
                     if tx.send(batch).is_err() || failed {
                         return;
@@ -747,15 +767,15 @@ impl Loader {
     }
 }
 
-impl Iterator for Loader {
-    type Item = Result<TrainBatch, TrainError>;
+impl<T> Iterator for Loader<T> {
+    type Item = Result<T, TrainError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         self.rx.recv().ok()
     }
 }
 
-impl Drop for Loader {
+impl<T> Drop for Loader<T> {
     fn drop(&mut self) {
         // Dropping the receiver first makes a blocked `send` fail, so the thread ends.
         let (_tx, rx) = sync_channel(1);

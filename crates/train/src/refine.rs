@@ -19,12 +19,9 @@
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::Instant;
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
@@ -42,7 +39,9 @@ use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel, FusionNets, PerSc
 
 use crate::adam::Adam;
 use crate::batch::TrainBatch;
-use crate::data::{collate, epoch_batches, intrinsics_at, DataConfig, TrainDataset, TrainSample};
+use crate::data::{
+    collate, epoch_batches, intrinsics_at, DataConfig, Loader, TrainDataset, TrainSample,
+};
 use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
 use crate::losses::{lidar_si_loss, stage1_losses, LidarLoss, LossConfig, LossTerms};
 use crate::stage1::{loss_inputs, synthesise_views};
@@ -592,16 +591,6 @@ fn init_refine_depth(model: &FusionModel, depth_m: f64) -> Result<(), TrainError
     })
 }
 
-/// A batch and its teachers, from the background loader.
-type Stage2Item = Result<(TrainBatch, Tensor), TrainError>;
-
-/// Like [`crate::data::Loader`], adding each sample's teacher (native `.npy` → cv2 bilinear to
-/// the input size → flipped with the sample).
-struct Stage2Loader {
-    rx: Receiver<Stage2Item>,
-    handle: Option<JoinHandle<()>>,
-}
-
 fn teacher_plane(
     dataset: &TrainDataset,
     teacher_dir: &Path,
@@ -624,73 +613,33 @@ fn teacher_plane(
     })
 }
 
-impl Stage2Loader {
-    fn start(
-        dataset: Arc<TrainDataset>,
-        teacher_dir: PathBuf,
-        batches: Vec<Vec<usize>>,
-        seed: u64,
-        epoch: u64,
-    ) -> Result<Self, TrainError> {
-        let cfg = dataset.config().clone();
-        let (tx, rx) = sync_channel(cfg.prefetch.max(1));
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(cfg.workers)
-            .thread_name(|i| format!("fd-refine-data-{i}"))
-            .build()
-            .map_err(|e| TrainError::Loader(e.to_string()))?;
-        let handle = std::thread::Builder::new()
-            .name("fd-refine-loader".into())
-            .spawn(move || {
-                let [h, w] = cfg.input_hw.map(|d| d as i64);
-                for idx in batches {
-                    let item = pool.install(|| {
-                        idx.par_iter()
-                            .map(|&i| {
-                                let s = dataset.sample(i, seed, epoch)?;
-                                let t = teacher_plane(&dataset, &teacher_dir, &s)?;
-                                Ok((s, t))
-                            })
-                            .collect::<Result<Vec<_>, TrainError>>()
-                    });
-                    let item = item.and_then(|pairs| {
-                        let (samples, planes): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
-                        let batch = collate(&samples, &cfg)?;
-                        let flat: Vec<f32> = planes.concat();
-                        let teacher =
-                            Tensor::from_slice(&flat).view([samples.len() as i64, 1, h, w]);
-                        Ok((batch, teacher))
-                    });
-                    let failed = item.is_err();
-                    if tx.send(item).is_err() || failed {
-                        return;
-                    }
-                }
-            })
-            .map_err(|e| TrainError::Loader(e.to_string()))?;
-        Ok(Self {
-            rx,
-            handle: Some(handle),
-        })
-    }
-}
-
-impl Iterator for Stage2Loader {
-    type Item = Stage2Item;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        self.rx.recv().ok()
-    }
-}
-
-impl Drop for Stage2Loader {
-    fn drop(&mut self) {
-        let (_tx, rx) = sync_channel(1);
-        drop(std::mem::replace(&mut self.rx, rx));
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
-        }
-    }
+/// The stage-1 loader with each sample's teacher added (native `.npy` → cv2 bilinear to the
+/// input size → flipped with the sample), stacked to `[B,1,H,W]`.
+fn stage2_loader(
+    dataset: Arc<TrainDataset>,
+    teacher_dir: PathBuf,
+    batches: Vec<Vec<usize>>,
+    seed: u64,
+    epoch: u64,
+) -> Result<Loader<(TrainBatch, Tensor)>, TrainError> {
+    Loader::start_with(
+        dataset,
+        batches,
+        "fd-refine",
+        move |ds, i| {
+            let s = ds.sample(i, seed, epoch)?;
+            let t = teacher_plane(ds, &teacher_dir, &s)?;
+            Ok((s, t))
+        },
+        |cfg, pairs| {
+            let [h, w] = cfg.input_hw.map(|d| d as i64);
+            let (samples, planes): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
+            let batch = collate(&samples, cfg)?;
+            let teacher =
+                Tensor::from_slice(&planes.concat()).view([samples.len() as i64, 1, h, w]);
+            Ok((batch, teacher))
+        },
+    )
 }
 
 /// The training frames that have a teacher; missing ones are an error under
@@ -835,7 +784,7 @@ pub fn train_refine(
                 .into_iter()
                 .skip(state.batch_in_epoch as usize)
                 .collect();
-        let loader = Stage2Loader::start(
+        let loader = stage2_loader(
             dataset.clone(),
             cfg.teacher_dir.clone(),
             batches,
