@@ -10,6 +10,7 @@ pub mod eval;
 pub mod losses;
 pub mod refine;
 pub mod stage1;
+mod steps;
 pub mod teacher;
 pub mod trainer;
 pub mod warp;

@@ -20,7 +20,6 @@ use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
@@ -39,16 +38,15 @@ use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel, FusionNets, PerSc
 
 use crate::adam::Adam;
 use crate::batch::TrainBatch;
-use crate::data::{
-    collate, epoch_batches, intrinsics_at, DataConfig, Loader, TrainDataset, TrainSample,
-};
+use crate::data::{collate, intrinsics_at, DataConfig, Loader, TrainDataset, TrainSample};
 use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
 use crate::losses::{lidar_si_loss, stage1_losses, LidarLoss, LossConfig, LossTerms};
 use crate::stage1::{loss_inputs, synthesise_views};
+use crate::steps::{run_step_loop, LoopSettings, RunState, StepStage};
 use crate::teacher::{data_config_for, teacher_path, Stage1Model};
 use crate::trainer::{
-    append_line, latest_checkpoint, select_val_frames, write_checkpoint, LossLog, OptimConfig,
-    StepReport, TrainSummary, OPTIMIZER_FILE, STATE_FILE,
+    latest_checkpoint, select_val_frames, write_checkpoint, OptimConfig, StepReport, TrainSummary,
+    OPTIMIZER_FILE,
 };
 use crate::warp::GridConvention;
 use crate::TrainError;
@@ -491,20 +489,7 @@ pub fn evaluate_refined(
 }
 
 /// Stage-2 resume state stored next to each checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct RefineState {
-    /// Steps done.
-    pub step: u64,
-    /// Epoch in progress.
-    pub epoch: u64,
-    /// Batches of that epoch already done.
-    pub batch_in_epoch: u64,
-    /// Adam's bias-correction counter.
-    pub adam_steps: u64,
-    /// The config of the run.
-    pub config: RefineRunConfig,
-}
+pub type RefineState = RunState<RefineRunConfig>;
 
 /// Stage-1 variables the refiner keeps frozen: every variable outside the RefineNet.
 fn is_refine_var(name: &str) -> bool {
@@ -729,27 +714,15 @@ pub fn train_refine(
         }
     }
     let mut opt = Adam::new(params, sched.lr);
-    let mut state = RefineState {
-        step: 0,
-        epoch: 0,
-        batch_in_epoch: 0,
-        adam_steps: 0,
-        config: cfg.clone(),
-    };
+    let mut state = RefineState::new(cfg);
     let mut last_checkpoint = None;
     if cfg.resume {
         if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
             let (loaded, _) = FusionModel::from_checkpoint(&dir, device)?;
             copy_vars(&model, &loaded, &dir, true)?;
             opt.load(&dir.join(OPTIMIZER_FILE))?;
-            let path = dir.join(STATE_FILE);
-            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-            let old: RefineState = serde_json::from_slice(&bytes)
-                .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
-            opt.steps = old.adam_steps;
-            state.step = old.step;
-            state.epoch = old.epoch;
-            state.batch_in_epoch = old.batch_in_epoch;
+            state.resume_from(&dir)?;
+            opt.steps = state.adam_steps;
             tracing::info!(step = state.step, dir = %dir.display(), "resumed stage 2");
             last_checkpoint = Some(dir);
         }
@@ -769,136 +742,120 @@ pub fn train_refine(
         )),
     });
 
-    let mut log = LossLog::open(&cfg.out_dir, state.step);
-    let start_step = state.step;
-    let started = Instant::now();
-    let mut last_val = None;
-    let mut stopped = false;
-    let bs = cfg.optim.batch_size as f64;
-
-    'epochs: while state.step < total_steps && state.epoch < sched.epochs {
-        let lr = sched.lr_at(state.epoch);
-        opt.lr = lr;
-        let batches: Vec<Vec<usize>> =
-            epoch_batches(dataset.len(), cfg.optim.batch_size, cfg.seed, state.epoch)
-                .into_iter()
-                .skip(state.batch_in_epoch as usize)
-                .collect();
-        let loader = stage2_loader(
-            dataset.clone(),
-            cfg.teacher_dir.clone(),
-            batches,
-            cfg.seed,
-            state.epoch,
-        )?;
-        for item in loader {
-            let (batch, teacher) = item?;
-            let batch = batch.to_device(device);
-            let teacher = teacher.to_device(device);
-            tch::manual_seed((cfg.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
-            let gated = state.step >= cfg.loss.distill_gate_warmup_steps;
-            let out = stage2_forward(
-                &model.nets,
-                &batch,
-                &teacher,
-                &cfg.loss,
-                cfg.grid,
-                mpu,
-                gated,
-            )?;
-            let loss = out.terms.total.double_value(&[]);
-            if !loss.is_finite() {
-                return Err(TrainError::NonFiniteLoss {
-                    step: state.step + 1,
-                    value: loss,
-                    last_checkpoint,
-                });
-            }
-            opt.zero_grad();
-            out.terms.total.backward();
-            opt.step();
-            state.step += 1;
-            state.batch_in_epoch += 1;
-            state.adam_steps = opt.steps;
-            let terms = out.terms.named();
-            drop(out);
-            log.push(state.step, state.epoch, lr, loss, &terms);
-
-            let epoch_done = state.batch_in_epoch >= per_epoch;
-            let finished = state.step >= total_steps;
-            if epoch_done {
-                state.epoch += 1;
-                state.batch_in_epoch = 0;
-            }
-            let mut val_report = None;
-            if !val.is_empty()
-                && ((cfg.val_every > 0 && state.step.is_multiple_of(cfg.val_every))
-                    || epoch_done
-                    || finished)
-            {
-                let summary = evaluate_refined(&model.nets, &raw, &val, &data, cfg.val_gt, device)?;
-                let line = serde_json::json!({"step": state.step, "val": summary});
-                append_line(&cfg.out_dir.join("val.jsonl"), &line.to_string())?;
-                val_report = Some(summary.clone());
-                last_val = Some(summary);
-            }
-            let mut ckpt = None;
-            if (cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every))
-                || epoch_done
-                || finished
-            {
-                log.write(&terms)?;
-                meta.step = state.step;
-                meta.epoch = state.epoch;
-                let json = serde_json::to_vec_pretty(&state)
-                    .map_err(|e| TrainError::Config(format!("stage-2 state: {e}")))?;
-                let dir = write_checkpoint(
-                    &cfg.out_dir,
-                    state.step,
-                    &model,
-                    &meta,
-                    &opt,
-                    &json,
-                    cfg.keep_checkpoints,
-                )?;
-                ckpt = Some(dir.clone());
-                last_checkpoint = Some(dir);
-            }
-            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-            let done = (state.step - start_step) as f64;
-            let report = StepReport {
-                step: state.step,
-                total_steps,
-                epoch: state.epoch,
-                lr,
-                loss,
-                terms,
-                samples_per_s: done * bs / elapsed,
-                eta_s: elapsed / done * (total_steps - state.step) as f64,
-                val: val_report,
-                checkpoint: ckpt,
-            };
-            if progress(&report).is_break() {
-                stopped = true;
-                break 'epochs;
-            }
-            if finished {
-                break 'epochs;
-            }
-        }
-    }
-    if !stopped {
-        log.finish(&cfg.out_dir)?;
-    }
-    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-    Ok(TrainSummary {
-        steps: state.step,
-        steps_this_run: state.step - start_step,
+    let settings = LoopSettings {
+        out_dir: &cfg.out_dir,
+        seed: cfg.seed,
+        batch_size: cfg.optim.batch_size,
+        dataset_len: dataset.len(),
+        per_epoch,
+        total_steps,
+        schedule: sched,
+        val_every: cfg.val_every,
+        checkpoint_every: cfg.checkpoint_every,
+    };
+    let mut stage = Stage2Steps {
+        model: &model,
+        meta,
+        dataset,
+        cfg,
+        data: &data,
+        device,
+        mpu,
+        raw: &raw,
+        val: &val,
+    };
+    run_step_loop(
+        &settings,
+        &mut stage,
+        &mut opt,
+        &mut state,
         last_checkpoint,
-        last_val,
-        samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
-        stopped_by_callback: stopped,
-    })
+        progress,
+    )
+}
+
+/// Stage 2's part of the step loop.
+struct Stage2Steps<'a> {
+    model: &'a FusionModel,
+    meta: CheckpointMeta,
+    dataset: Arc<TrainDataset>,
+    cfg: &'a RefineRunConfig,
+    data: &'a DataConfig,
+    device: Device,
+    mpu: f64,
+    raw: &'a KittiRaw,
+    val: &'a [FrameRef],
+}
+
+impl StepStage<RefineRunConfig> for Stage2Steps<'_> {
+    type Batch = (TrainBatch, Tensor);
+    type Losses = RefineLossTerms;
+
+    fn loader(
+        &self,
+        batches: Vec<Vec<usize>>,
+        epoch: u64,
+    ) -> Result<Loader<(TrainBatch, Tensor)>, TrainError> {
+        stage2_loader(
+            self.dataset.clone(),
+            self.cfg.teacher_dir.clone(),
+            batches,
+            self.cfg.seed,
+            epoch,
+        )
+    }
+
+    fn losses(
+        &mut self,
+        (batch, teacher): (TrainBatch, Tensor),
+        state: &RefineState,
+    ) -> Result<RefineLossTerms, TrainError> {
+        let batch = batch.to_device(self.device);
+        let teacher = teacher.to_device(self.device);
+        let gated = state.step >= self.cfg.loss.distill_gate_warmup_steps;
+        let out = stage2_forward(
+            &self.model.nets,
+            &batch,
+            &teacher,
+            &self.cfg.loss,
+            self.cfg.grid,
+            self.mpu,
+            gated,
+        )?;
+        Ok(out.terms)
+    }
+
+    fn validate(&mut self) -> Result<Option<EvalSummary>, TrainError> {
+        if self.val.is_empty() {
+            return Ok(None);
+        }
+        let nets = &self.model.nets;
+        evaluate_refined(
+            nets,
+            self.raw,
+            self.val,
+            self.data,
+            self.cfg.val_gt,
+            self.device,
+        )
+        .map(Some)
+    }
+
+    fn checkpoint(&mut self, opt: &Adam, state: &RefineState) -> Result<PathBuf, TrainError> {
+        self.meta.step = state.step;
+        self.meta.epoch = state.epoch;
+        let json = serde_json::to_vec_pretty(state)
+            .map_err(|e| TrainError::Config(format!("stage-2 state: {e}")))?;
+        write_checkpoint(
+            &self.cfg.out_dir,
+            state.step,
+            self.model,
+            &self.meta,
+            opt,
+            &json,
+            self.cfg.keep_checkpoints,
+        )
+    }
 }
 
 #[cfg(test)]

@@ -7,7 +7,6 @@ use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
@@ -19,10 +18,12 @@ use fd_nn::checkpoint::{Provenance, Stage};
 use fd_nn::{Architecture, Backbone, CheckpointMeta, Fusion, FusionModel, LidarInput};
 
 use crate::adam::Adam;
-use crate::data::{epoch_batches, DataConfig, Loader, TrainDataset};
+use crate::batch::TrainBatch;
+use crate::data::{DataConfig, Loader, TrainDataset};
 use crate::eval::{evaluate, evaluate_completion_with, predict_disparity, EvalSummary, GtSource};
-use crate::losses::LossConfig;
+use crate::losses::{LossConfig, LossTerms};
 use crate::stage1::stage1_forward;
+use crate::steps::{run_step_loop, LoopSettings, StepStage};
 use crate::warp::GridConvention;
 use crate::TrainError;
 
@@ -279,21 +280,10 @@ pub struct TrainSummary {
     pub stopped_by_callback: bool,
 }
 
-/// Resume state stored next to each checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct TrainState {
-    /// Steps done.
-    pub step: u64,
-    /// Epoch in progress.
-    pub epoch: u64,
-    /// Batches of that epoch already done.
-    pub batch_in_epoch: u64,
-    /// Adam's bias-correction counter.
-    pub adam_steps: u64,
-    /// The config of the run.
-    pub config: RunConfig,
-}
+pub use crate::steps::RunState;
+
+/// Stage-1 resume state stored next to each checkpoint.
+pub type TrainState = RunState<RunConfig>;
 
 pub(crate) const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 pub(crate) const STATE_FILE: &str = "train_state.json";
@@ -556,13 +546,7 @@ pub fn train(
         .filter(|(_, v)| v.requires_grad())
         .collect();
     let mut opt = Adam::new(params, sched.lr);
-    let mut state = TrainState {
-        step: 0,
-        epoch: 0,
-        batch_in_epoch: 0,
-        adam_steps: 0,
-        config: cfg.clone(),
-    };
+    let mut state = TrainState::new(cfg);
     let mut last_checkpoint = None;
     if cfg.resume {
         if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
@@ -578,140 +562,100 @@ pub fn train(
                 Ok(())
             })?;
             opt.load(&dir.join(OPTIMIZER_FILE))?;
-            let path = dir.join(STATE_FILE);
-            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-            let old: TrainState = serde_json::from_slice(&bytes)
-                .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
-            opt.steps = old.adam_steps;
-            state.step = old.step;
-            state.epoch = old.epoch;
-            state.batch_in_epoch = old.batch_in_epoch;
+            state.resume_from(&dir)?;
+            opt.steps = state.adam_steps;
             tracing::info!(step = state.step, dir = %dir.display(), "resumed");
             last_checkpoint = Some(dir);
         }
     }
 
-    let mut log = LossLog::open(&cfg.out_dir, state.step);
-    let start_step = state.step;
-    let started = Instant::now();
-    let mut last_val = None;
-    let mut stopped = false;
-    let input_hw = cfg.data.input_hw;
-    let bs = cfg.optim.batch_size as f64;
-
-    'epochs: while state.step < total_steps && state.epoch < sched.epochs {
-        let lr = sched.lr_at(state.epoch);
-        opt.lr = lr;
-        let batches: Vec<Vec<usize>> =
-            epoch_batches(dataset.len(), cfg.optim.batch_size, cfg.seed, state.epoch)
-                .into_iter()
-                .skip(state.batch_in_epoch as usize)
-                .collect();
-        let loader = Loader::start(dataset.clone(), batches, cfg.seed, state.epoch)?;
-        for batch in loader {
-            let batch = batch?.to_device(device);
-            tch::manual_seed((cfg.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
-            let out = stage1_forward(&model.nets, &batch, &cfg.loss, cfg.grid, true)?;
-            let loss = out.terms.total.double_value(&[]);
-            if !loss.is_finite() {
-                return Err(TrainError::NonFiniteLoss {
-                    step: state.step + 1,
-                    value: loss,
-                    last_checkpoint,
-                });
-            }
-            opt.zero_grad();
-            out.terms.total.backward();
-            opt.step();
-            state.step += 1;
-            state.batch_in_epoch += 1;
-            state.adam_steps = opt.steps;
-            let terms = out.terms.named();
-            drop(out);
-            log.push(state.step, state.epoch, lr, loss, &terms);
-
-            let epoch_done = state.batch_in_epoch >= per_epoch;
-            let finished = state.step >= total_steps;
-            if epoch_done {
-                state.epoch += 1;
-                state.batch_in_epoch = 0;
-            }
-            let mut val_report = None;
-            if !val.is_empty()
-                && ((cfg.val_every > 0 && state.step.is_multiple_of(cfg.val_every))
-                    || epoch_done
-                    || finished)
-            {
-                let mpu = cfg.loss.lidar.metres_per_unit();
-                let summary = match &val {
-                    ValSet::Raw(frames) => evaluate(
-                        &model.nets,
-                        &raw,
-                        frames,
-                        &cfg.data,
-                        cfg.val_gt,
-                        mpu,
-                        device,
-                    )?,
-                    ValSet::Completion { ds, frames, crop } => evaluate_completion_with(
-                        &|f| predict_disparity(&model.nets, f, device),
-                        ds,
-                        frames,
-                        *crop,
-                        &cfg.data,
-                        mpu,
-                    )?,
-                };
-                let line = serde_json::json!({"step": state.step, "val": summary});
-                append_line(&cfg.out_dir.join("val.jsonl"), &line.to_string())?;
-                val_report = Some(summary.clone());
-                last_val = Some(summary);
-            }
-            let mut ckpt = None;
-            if (cfg.checkpoint_every > 0 && state.step.is_multiple_of(cfg.checkpoint_every))
-                || epoch_done
-                || finished
-            {
-                log.write(&terms)?;
-                let dir = save_checkpoint(&model, &opt, &state, input_hw)?;
-                ckpt = Some(dir.clone());
-                last_checkpoint = Some(dir);
-            }
-            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-            let done = (state.step - start_step) as f64;
-            let report = StepReport {
-                step: state.step,
-                total_steps,
-                epoch: state.epoch,
-                lr,
-                loss,
-                terms,
-                samples_per_s: done * bs / elapsed,
-                eta_s: elapsed / done * (total_steps - state.step) as f64,
-                val: val_report,
-                checkpoint: ckpt,
-            };
-            if progress(&report).is_break() {
-                stopped = true;
-                break 'epochs;
-            }
-            if finished {
-                break 'epochs;
-            }
-        }
-    }
-    if !stopped {
-        log.finish(&cfg.out_dir)?;
-    }
-    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
-    Ok(TrainSummary {
-        steps: state.step,
-        steps_this_run: state.step - start_step,
+    let settings = LoopSettings {
+        out_dir: &cfg.out_dir,
+        seed: cfg.seed,
+        batch_size: cfg.optim.batch_size,
+        dataset_len: dataset.len(),
+        per_epoch,
+        total_steps,
+        schedule: sched,
+        val_every: cfg.val_every,
+        checkpoint_every: cfg.checkpoint_every,
+    };
+    let mut stage = Stage1Steps {
+        model: &model,
+        dataset,
+        cfg,
+        device,
+        raw: &raw,
+        val: &val,
+    };
+    run_step_loop(
+        &settings,
+        &mut stage,
+        &mut opt,
+        &mut state,
         last_checkpoint,
-        last_val,
-        samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
-        stopped_by_callback: stopped,
-    })
+        progress,
+    )
+}
+
+/// Stage 1's part of the step loop.
+struct Stage1Steps<'a> {
+    model: &'a FusionModel,
+    dataset: Arc<TrainDataset>,
+    cfg: &'a RunConfig,
+    device: tch::Device,
+    raw: &'a KittiRaw,
+    val: &'a ValSet,
+}
+
+impl StepStage<RunConfig> for Stage1Steps<'_> {
+    type Batch = TrainBatch;
+    type Losses = LossTerms;
+
+    fn loader(
+        &self,
+        batches: Vec<Vec<usize>>,
+        epoch: u64,
+    ) -> Result<Loader<TrainBatch>, TrainError> {
+        Loader::start(self.dataset.clone(), batches, self.cfg.seed, epoch)
+    }
+
+    fn losses(&mut self, batch: TrainBatch, _: &TrainState) -> Result<LossTerms, TrainError> {
+        let batch = batch.to_device(self.device);
+        let out = stage1_forward(
+            &self.model.nets,
+            &batch,
+            &self.cfg.loss,
+            self.cfg.grid,
+            true,
+        )?;
+        Ok(out.terms)
+    }
+
+    fn validate(&mut self) -> Result<Option<EvalSummary>, TrainError> {
+        let (cfg, nets, device) = (self.cfg, &self.model.nets, self.device);
+        let mpu = cfg.loss.lidar.metres_per_unit();
+        if self.val.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(match self.val {
+            ValSet::Raw(frames) => {
+                evaluate(nets, self.raw, frames, &cfg.data, cfg.val_gt, mpu, device)?
+            }
+            ValSet::Completion { ds, frames, crop } => evaluate_completion_with(
+                &|f| predict_disparity(nets, f, device),
+                ds,
+                frames,
+                *crop,
+                &cfg.data,
+                mpu,
+            )?,
+        }))
+    }
+
+    fn checkpoint(&mut self, opt: &Adam, state: &TrainState) -> Result<PathBuf, TrainError> {
+        save_checkpoint(self.model, opt, state, self.cfg.data.input_hw)
+    }
 }
 
 /// The CSV loss log (`log.csv`: step, epoch, lr, total, then the named terms) and the loss

@@ -1,0 +1,248 @@
+//! The optimisation loop both stages run: epochs of seeded batches from a background loader, a
+//! per-step torch seed, a NaN stop, Adam, the CSV loss log, validation and checkpoints every N
+//! steps and at epoch ends, and a progress report after every step. A stage supplies its loader,
+//! its losses, its validation and its checkpoint writer ([`StepStage`]).
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::adam::Adam;
+use crate::data::{epoch_batches, Loader};
+use crate::eval::EvalSummary;
+use crate::losses::LossTerms;
+use crate::refine::RefineLossTerms;
+use crate::trainer::{append_line, LossLog, Schedule, StepReport, TrainSummary, STATE_FILE};
+use crate::TrainError;
+
+/// Resume state stored next to each checkpoint: the counters and the run's config `C`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunState<C> {
+    /// Steps done.
+    pub step: u64,
+    /// Epoch in progress.
+    pub epoch: u64,
+    /// Batches of that epoch already done.
+    pub batch_in_epoch: u64,
+    /// Adam's bias-correction counter.
+    pub adam_steps: u64,
+    /// The config of the run.
+    pub config: C,
+}
+
+impl<C: Clone + DeserializeOwned> RunState<C> {
+    /// A fresh run of `config`.
+    pub fn new(config: &C) -> Self {
+        Self {
+            step: 0,
+            epoch: 0,
+            batch_in_epoch: 0,
+            adam_steps: 0,
+            config: config.clone(),
+        }
+    }
+
+    /// Takes the counters of the state saved in checkpoint `dir` (the config stays this run's).
+    pub(crate) fn resume_from(&mut self, dir: &Path) -> Result<(), TrainError> {
+        let path = dir.join(STATE_FILE);
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        let old: RunState<C> = serde_json::from_slice(&bytes)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        self.step = old.step;
+        self.epoch = old.epoch;
+        self.batch_in_epoch = old.batch_in_epoch;
+        self.adam_steps = old.adam_steps;
+        Ok(())
+    }
+}
+
+/// The settings of [`run_step_loop`].
+#[derive(Debug, Clone)]
+pub(crate) struct LoopSettings<'a> {
+    /// Where `log.csv`, `val.jsonl` and the loss curve go.
+    pub out_dir: &'a Path,
+    /// Seed of the batch order and the per-step torch seed.
+    pub seed: u64,
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Samples in the dataset.
+    pub dataset_len: usize,
+    /// Whole batches per epoch.
+    pub per_epoch: u64,
+    /// Steps of the whole run.
+    pub total_steps: u64,
+    /// Epochs and learning rates.
+    pub schedule: Schedule,
+    /// Validate every this many steps (0 = at epoch ends only).
+    pub val_every: u64,
+    /// Checkpoint every this many steps (0 = at epoch ends only).
+    pub checkpoint_every: u64,
+}
+
+/// What the step loop needs of a stage's losses.
+pub(crate) trait StepLosses {
+    /// The scalar that is minimised.
+    fn total(&self) -> &Tensor;
+    /// `(name, value)` pairs for the log, `total` first.
+    fn named(&self) -> Vec<(String, f64)>;
+}
+
+impl StepLosses for LossTerms {
+    fn total(&self) -> &Tensor {
+        &self.total
+    }
+
+    fn named(&self) -> Vec<(String, f64)> {
+        LossTerms::named(self)
+    }
+}
+
+impl StepLosses for RefineLossTerms {
+    fn total(&self) -> &Tensor {
+        &self.total
+    }
+
+    fn named(&self) -> Vec<(String, f64)> {
+        RefineLossTerms::named(self)
+    }
+}
+
+/// One stage's part of [`run_step_loop`].
+pub(crate) trait StepStage<C> {
+    /// What the loader delivers per step.
+    type Batch: Send + 'static;
+    /// The stage's loss terms.
+    type Losses: StepLosses;
+    /// The loader of `batches` (sample indices) of `epoch`.
+    fn loader(
+        &self,
+        batches: Vec<Vec<usize>>,
+        epoch: u64,
+    ) -> Result<Loader<Self::Batch>, TrainError>;
+    /// The losses of one batch; `state.step` steps are done before it.
+    fn losses(
+        &mut self,
+        batch: Self::Batch,
+        state: &RunState<C>,
+    ) -> Result<Self::Losses, TrainError>;
+    /// The validation summary, or `None` when the run has no validation set.
+    fn validate(&mut self) -> Result<Option<EvalSummary>, TrainError>;
+    /// Writes the checkpoint of `state` and returns its folder.
+    fn checkpoint(&mut self, opt: &Adam, state: &RunState<C>) -> Result<PathBuf, TrainError>;
+}
+
+/// Runs the steps from `state` to `settings.total_steps` (see the module docs). `progress` may
+/// stop the run with `ControlFlow::Break`; nothing more is written then, as after a crash.
+pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
+    settings: &LoopSettings<'_>,
+    stage: &mut S,
+    opt: &mut Adam,
+    state: &mut RunState<C>,
+    mut last_checkpoint: Option<PathBuf>,
+    progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
+) -> Result<TrainSummary, TrainError> {
+    let lp = settings;
+    let mut log = LossLog::open(lp.out_dir, state.step);
+    let start_step = state.step;
+    let started = Instant::now();
+    let mut last_val = None;
+    let mut stopped = false;
+    let bs = lp.batch_size as f64;
+
+    'epochs: while state.step < lp.total_steps && state.epoch < lp.schedule.epochs {
+        let lr = lp.schedule.lr_at(state.epoch);
+        opt.lr = lr;
+        let batches: Vec<Vec<usize>> =
+            epoch_batches(lp.dataset_len, lp.batch_size, lp.seed, state.epoch)
+                .into_iter()
+                .skip(state.batch_in_epoch as usize)
+                .collect();
+        for batch in stage.loader(batches, state.epoch)? {
+            let batch = batch?;
+            // The tie-break noise of the minimum re-projection is drawn per step.
+            tch::manual_seed((lp.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
+            let terms = stage.losses(batch, state)?;
+            let loss = terms.total().double_value(&[]);
+            if !loss.is_finite() {
+                return Err(TrainError::NonFiniteLoss {
+                    step: state.step + 1,
+                    value: loss,
+                    last_checkpoint,
+                });
+            }
+            opt.zero_grad();
+            terms.total().backward();
+            opt.step();
+            state.step += 1;
+            state.batch_in_epoch += 1;
+            state.adam_steps = opt.steps;
+            let named = terms.named();
+            drop(terms);
+            log.push(state.step, state.epoch, lr, loss, &named);
+
+            let epoch_done = state.batch_in_epoch >= lp.per_epoch;
+            let finished = state.step >= lp.total_steps;
+            if epoch_done {
+                state.epoch += 1;
+                state.batch_in_epoch = 0;
+            }
+            let due = |every: u64| {
+                (every > 0 && state.step.is_multiple_of(every)) || epoch_done || finished
+            };
+            let mut val_report = None;
+            if due(lp.val_every) {
+                if let Some(summary) = stage.validate()? {
+                    let line = serde_json::json!({"step": state.step, "val": summary});
+                    append_line(&lp.out_dir.join("val.jsonl"), &line.to_string())?;
+                    val_report = Some(summary.clone());
+                    last_val = Some(summary);
+                }
+            }
+            let mut ckpt = None;
+            if due(lp.checkpoint_every) {
+                log.write(&named)?;
+                let dir = stage.checkpoint(opt, state)?;
+                ckpt = Some(dir.clone());
+                last_checkpoint = Some(dir);
+            }
+            let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+            let done = (state.step - start_step) as f64;
+            let report = StepReport {
+                step: state.step,
+                total_steps: lp.total_steps,
+                epoch: state.epoch,
+                lr,
+                loss,
+                terms: named,
+                samples_per_s: done * bs / elapsed,
+                eta_s: elapsed / done * (lp.total_steps - state.step) as f64,
+                val: val_report,
+                checkpoint: ckpt,
+            };
+            if progress(&report).is_break() {
+                stopped = true;
+                break 'epochs;
+            }
+            if finished {
+                break 'epochs;
+            }
+        }
+    }
+    if !stopped {
+        log.finish(lp.out_dir)?;
+    }
+    let elapsed = started.elapsed().as_secs_f64().max(1e-9);
+    Ok(TrainSummary {
+        steps: state.step,
+        steps_this_run: state.step - start_step,
+        last_checkpoint,
+        last_val,
+        samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
+        stopped_by_callback: stopped,
+    })
+}
