@@ -688,19 +688,15 @@ pub fn train_refine(
         &cfg.train_split,
         cfg.val_max_frames,
     )?;
-    let sched = cfg.optim.schedule();
-    let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
-    if per_epoch == 0 {
-        return Err(TrainError::Config(format!(
-            "the training split has {} samples with a teacher, fewer than one batch of {}",
-            dataset.len(),
-            cfg.optim.batch_size
-        )));
-    }
-    let mut total_steps = per_epoch * sched.epochs;
-    if let Some(m) = cfg.optim.max_steps {
-        total_steps = total_steps.min(m);
-    }
+    let settings = LoopSettings::new(
+        &cfg.out_dir,
+        cfg.seed,
+        &cfg.optim,
+        dataset.len(),
+        "samples with a teacher",
+        cfg.val_every,
+        cfg.checkpoint_every,
+    )?;
 
     let model = initial_refine_model(&stage1, &cfg.loss, cfg.seed)?;
     let arch = model.nets.arch;
@@ -713,7 +709,7 @@ pub fn train_refine(
             let _ = v.set_requires_grad(false);
         }
     }
-    let mut opt = Adam::new(params, sched.lr);
+    let mut opt = Adam::new(params, settings.schedule.lr);
     let mut state = RefineState::new(cfg);
     let mut last_checkpoint = None;
     if cfg.resume {
@@ -742,17 +738,6 @@ pub fn train_refine(
         )),
     });
 
-    let settings = LoopSettings {
-        out_dir: &cfg.out_dir,
-        seed: cfg.seed,
-        batch_size: cfg.optim.batch_size,
-        dataset_len: dataset.len(),
-        per_epoch,
-        total_steps,
-        schedule: sched,
-        val_every: cfg.val_every,
-        checkpoint_every: cfg.checkpoint_every,
-    };
     let mut stage = Stage2Steps {
         model: &model,
         meta,

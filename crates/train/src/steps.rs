@@ -16,7 +16,9 @@ use crate::data::{epoch_batches, Loader};
 use crate::eval::EvalSummary;
 use crate::losses::LossTerms;
 use crate::refine::RefineLossTerms;
-use crate::trainer::{append_line, LossLog, Schedule, StepReport, TrainSummary, STATE_FILE};
+use crate::trainer::{
+    append_line, LossLog, OptimConfig, Schedule, StepReport, TrainSummary, STATE_FILE,
+};
 use crate::TrainError;
 
 /// Resume state stored next to each checkpoint: the counters and the run's config `C`.
@@ -82,6 +84,42 @@ pub(crate) struct LoopSettings<'a> {
     pub val_every: u64,
     /// Checkpoint every this many steps (0 = at epoch ends only).
     pub checkpoint_every: u64,
+}
+
+impl<'a> LoopSettings<'a> {
+    /// The settings of a run over `dataset_len` samples with `optim`'s batch size, schedule and
+    /// step limit. Fails when the samples do not fill one batch (`samples` names them).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        out_dir: &'a Path,
+        seed: u64,
+        optim: &OptimConfig,
+        dataset_len: usize,
+        samples: &str,
+        val_every: u64,
+        checkpoint_every: u64,
+    ) -> Result<Self, TrainError> {
+        let schedule = optim.schedule();
+        let per_epoch = (dataset_len / optim.batch_size.max(1)) as u64;
+        if per_epoch == 0 {
+            return Err(TrainError::Config(format!(
+                "the training split has {dataset_len} {samples}, fewer than one batch of {}",
+                optim.batch_size
+            )));
+        }
+        let total_steps = (per_epoch * schedule.epochs).min(optim.max_steps.unwrap_or(u64::MAX));
+        Ok(Self {
+            out_dir,
+            seed,
+            batch_size: optim.batch_size,
+            dataset_len,
+            per_epoch,
+            total_steps,
+            schedule,
+            val_every,
+            checkpoint_every,
+        })
+    }
 }
 
 /// What the step loop needs of a stage's losses.

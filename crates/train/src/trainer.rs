@@ -520,19 +520,15 @@ pub fn train(
         }
     });
     let val = val_set(cfg)?;
-    let sched = cfg.optim.schedule();
-    let per_epoch = (dataset.len() / cfg.optim.batch_size) as u64;
-    if per_epoch == 0 {
-        return Err(TrainError::Config(format!(
-            "the training split has {} samples, fewer than one batch of {}",
-            dataset.len(),
-            cfg.optim.batch_size
-        )));
-    }
-    let mut total_steps = per_epoch * sched.epochs;
-    if let Some(m) = cfg.optim.max_steps {
-        total_steps = total_steps.min(m);
-    }
+    let settings = LoopSettings::new(
+        &cfg.out_dir,
+        cfg.seed,
+        &cfg.optim,
+        dataset.len(),
+        "samples",
+        cfg.val_every,
+        cfg.checkpoint_every,
+    )?;
 
     tch::manual_seed(cfg.seed as i64);
     let mut model = FusionModel::new(cfg.model.architecture(), device);
@@ -545,7 +541,7 @@ pub fn train(
         .into_iter()
         .filter(|(_, v)| v.requires_grad())
         .collect();
-    let mut opt = Adam::new(params, sched.lr);
+    let mut opt = Adam::new(params, settings.schedule.lr);
     let mut state = TrainState::new(cfg);
     let mut last_checkpoint = None;
     if cfg.resume {
@@ -569,17 +565,6 @@ pub fn train(
         }
     }
 
-    let settings = LoopSettings {
-        out_dir: &cfg.out_dir,
-        seed: cfg.seed,
-        batch_size: cfg.optim.batch_size,
-        dataset_len: dataset.len(),
-        per_epoch,
-        total_steps,
-        schedule: sched,
-        val_every: cfg.val_every,
-        checkpoint_every: cfg.checkpoint_every,
-    };
     let mut stage = Stage1Steps {
         model: &model,
         dataset,
