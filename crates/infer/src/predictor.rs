@@ -73,8 +73,8 @@ pub struct PredictorOptions {
     pub device: Device,
     /// LiDAR sub-sampling.
     pub beams: BeamMode,
-    /// RGB resize filter (the metadata does not record it; training's default is Lanczos3).
-    pub resize: ResizeFilter,
+    /// Override of the checkpoint's RGB resize filter (`None`: the one it was trained with).
+    pub resize: Option<ResizeFilter>,
     /// Override of the checkpoint's PDR window.
     pub pdr_window: Option<PdrWindow>,
     /// Metric scale.
@@ -96,7 +96,7 @@ impl Default for PredictorOptions {
         Self {
             device: Device::Cpu,
             beams: BeamMode::default(),
-            resize: ResizeFilter::default(),
+            resize: None,
             pdr_window: None,
             scale: DepthScale::default(),
             gdc: None,
@@ -293,7 +293,7 @@ impl Predictor {
         };
         let pre = Preprocessor::new(PreprocessConfig {
             input_hw: meta.input_hw,
-            resize: opts.resize,
+            resize: opts.resize.unwrap_or(meta.preprocessing.resize),
             beams,
             lidar_alignment: meta.preprocessing.lidar_alignment,
             pdr_mode: meta.preprocessing.pdr_mode,

@@ -22,31 +22,11 @@ use fd_geom::{
 };
 use fd_kitti::image_io::rgb_size;
 use fd_kitti::RgbImage;
-use image::imageops::FilterType;
 use nalgebra::Matrix3;
-use serde::{Deserialize, Serialize};
 
 use crate::{CameraCalib, InferError, StageTimings};
 
-/// Resampling filter for the RGB (must match training; the metadata does not record it).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ResizeFilter {
-    /// Lanczos, support 3 (PIL `ANTIALIAS`; fd-train's default).
-    #[default]
-    Lanczos3,
-    /// Bilinear (triangle), for models trained with it.
-    Triangle,
-}
-
-impl ResizeFilter {
-    fn filter(self) -> FilterType {
-        match self {
-            ResizeFilter::Lanczos3 => FilterType::Lanczos3,
-            ResizeFilter::Triangle => FilterType::Triangle,
-        }
-    }
-}
+pub use fd_nn::ResizeFilter;
 
 /// Everything that fixes the network inputs of a frame.
 #[derive(Debug, Clone, PartialEq)]

@@ -611,6 +611,31 @@ pub struct Preprocessing {
     /// What the LiDAR input was made from (older files: a sub-sampled scan).
     #[serde(default)]
     pub lidar_input: LidarInput,
+    /// Filter the RGB was resized to the network size with (older files: Lanczos3, the
+    /// training default then).
+    #[serde(default)]
+    pub resize: ResizeFilter,
+}
+
+/// Resampling filter of the RGB brought to the network size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResizeFilter {
+    /// Lanczos, support 3 (PIL `ANTIALIAS`, the reference).
+    #[default]
+    Lanczos3,
+    /// Bilinear (triangle): several times faster, slightly softer.
+    Triangle,
+}
+
+impl ResizeFilter {
+    /// The `image` crate's filter.
+    pub fn filter(self) -> image::imageops::FilterType {
+        match self {
+            ResizeFilter::Lanczos3 => image::imageops::FilterType::Lanczos3,
+            ResizeFilter::Triangle => image::imageops::FilterType::Triangle,
+        }
+    }
 }
 
 /// What a network's sparse LiDAR input is made from.
@@ -641,6 +666,7 @@ impl Default for Preprocessing {
             lidar_alignment: LidarAlignment::default(),
             metres_per_unit: OFFICIAL_METRES_PER_UNIT,
             lidar_input: LidarInput::SampledScan,
+            resize: ResizeFilter::Lanczos3,
         }
     }
 }
@@ -753,6 +779,28 @@ impl CheckpointMeta {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn preprocessing_keys_added_later_default_to_what_older_files_meant() {
+        let mut meta = CheckpointMeta::new(Architecture::default(), [64, 192], Stage::Stage1);
+        meta.preprocessing.resize = ResizeFilter::Triangle;
+        meta.preprocessing.lidar_input = LidarInput::FullScan;
+        let json = serde_json::to_value(&meta).unwrap();
+        assert_eq!(json["preprocessing"]["resize"], "triangle");
+        assert_eq!(json["preprocessing"]["lidar_input"], "full_scan");
+        let back: CheckpointMeta = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back.preprocessing, meta.preprocessing);
+        // A file written before the keys existed.
+        let mut old = json;
+        let p = old["preprocessing"].as_object_mut().unwrap();
+        for key in ["resize", "lidar_input", "metres_per_unit"] {
+            p.remove(key);
+        }
+        let old: CheckpointMeta = serde_json::from_value(old).unwrap();
+        assert_eq!(old.preprocessing.resize, ResizeFilter::Lanczos3);
+        assert_eq!(old.preprocessing.lidar_input, LidarInput::SampledScan);
+        assert_eq!(old.preprocessing.metres_per_unit, OFFICIAL_METRES_PER_UNIT);
+    }
+
     #[test]
     fn run_folders_resolve_to_their_latest_checkpoint() {
         let tmp = tempfile::tempdir().unwrap();

@@ -21,7 +21,7 @@ pub mod raw;
 pub mod refine;
 pub mod resnet;
 
-pub use checkpoint::{CheckpointMeta, FusionModel, LidarInput};
+pub use checkpoint::{CheckpointMeta, FusionModel, LidarInput, ResizeFilter};
 pub use decoder::{DepthDecoder, DepthOut};
 pub use device::parse_device;
 pub use error::NnError;

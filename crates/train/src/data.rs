@@ -17,7 +17,6 @@ use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use image::imageops::FilterType;
 use image::RgbImage;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -38,25 +37,7 @@ use fd_nn::{LidarInput, PerScale};
 use crate::batch::{PerFrame, TrainBatch};
 use crate::TrainError;
 
-/// Image resampling filter of the pyramid.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum ResizeFilter {
-    /// Lanczos, support 3 (PIL `ANTIALIAS`, the reference).
-    #[default]
-    Lanczos3,
-    /// Bilinear (triangle): several times faster, slightly softer.
-    Triangle,
-}
-
-impl ResizeFilter {
-    fn filter(self) -> FilterType {
-        match self {
-            ResizeFilter::Lanczos3 => FilterType::Lanczos3,
-            ResizeFilter::Triangle => FilterType::Triangle,
-        }
-    }
-}
+pub use fd_nn::ResizeFilter;
 
 /// torchvision `ColorJitter` ranges.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

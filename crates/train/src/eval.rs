@@ -92,10 +92,7 @@ fn eval_frame_from(
 ) -> Result<EvalFrame, TrainError> {
     let [h, w] = cfg.input_hw;
     let native_size = ImageSize::new(img.width() as usize, img.height() as usize);
-    let filter = match cfg.resize {
-        crate::data::ResizeFilter::Lanczos3 => image::imageops::FilterType::Lanczos3,
-        crate::data::ResizeFilter::Triangle => image::imageops::FilterType::Triangle,
-    };
+    let filter = cfg.resize.filter();
     let small = image::imageops::resize(img, w as u32, h as u32, filter);
     let n = h * w;
     let mut chw = vec![0f32; 3 * n];

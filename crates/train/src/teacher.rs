@@ -52,8 +52,8 @@ impl Stage1Model {
         })
     }
 
-    /// The data settings the model was trained with: `base` (augmentation, resize filter,
-    /// workers) with the input size and LiDAR preprocessing of the metadata.
+    /// The data settings the model was trained with: `base` (augmentation, workers) with the
+    /// input size, RGB filter and LiDAR preprocessing of the metadata.
     pub fn data_config(&self, base: &DataConfig) -> DataConfig {
         data_config_for(&self.meta, base)
     }
@@ -66,6 +66,7 @@ pub fn data_config_for(meta: &CheckpointMeta, base: &DataConfig) -> DataConfig {
         input_hw: meta.input_hw,
         beams: p.beams.clone(),
         lidar_input: p.lidar_input,
+        resize: p.resize,
         lidar_alignment: p.lidar_alignment,
         pdr_mode: p.pdr_mode,
         pdr_window: Some(p.pdr_window),
@@ -84,8 +85,6 @@ pub struct TeacherConfig {
     pub median_scale: bool,
     /// Depth stored in the LiDAR map given to GDC (camera z; velodyne x is the reference's).
     pub lidar_depth: DepthKind,
-    /// Image filter of the network input (must match the stage-1 training).
-    pub resize: ResizeFilter,
     /// Recompute frames that are already cached.
     pub overwrite: bool,
 }
@@ -96,7 +95,6 @@ impl Default for TeacherConfig {
             gdc: GdcParams::fusiondepth_beams(),
             median_scale: true,
             lidar_depth: DepthKind::CameraZ,
-            resize: ResizeFilter::default(),
             overwrite: false,
         }
     }
@@ -336,7 +334,7 @@ impl CacheInfo {
             gdc: format!("{:?}", cfg.gdc),
             median_scale: cfg.median_scale,
             lidar_depth: format!("{:?}", cfg.lidar_depth),
-            resize: cfg.resize,
+            resize: stage1.meta.preprocessing.resize,
         }
     }
 }
@@ -380,11 +378,7 @@ pub fn generate_teacher(
 ) -> Result<TeacherSummary, TrainError> {
     std::fs::create_dir_all(cache_dir).map_err(|e| TrainError::io(cache_dir, e))?;
     check_cache_info(cache_dir, &CacheInfo::of(stage1, cfg), cfg.overwrite)?;
-    let base = DataConfig {
-        resize: cfg.resize,
-        ..DataConfig::default()
-    };
-    let data = stage1.data_config(&base);
+    let data = stage1.data_config(&DataConfig::default());
     data.validate()?;
     let sampler = BeamSampler::new(data.beams.clone())?;
     let mut summary = TeacherSummary::default();

@@ -376,6 +376,7 @@ fn save_checkpoint(
     meta.preprocessing.beams = state.config.data.beams.clone();
     meta.preprocessing.lidar_alignment = state.config.data.lidar_alignment;
     meta.preprocessing.metres_per_unit = state.config.loss.lidar.metres_per_unit();
+    meta.preprocessing.resize = state.config.data.resize;
     meta.preprocessing.lidar_input = if state.config.completion.is_some() {
         LidarInput::FullScan
     } else {

@@ -136,6 +136,8 @@ fn completion_training_lowers_the_error_on_the_val_selection() {
     let ckpt = latest_checkpoint(&cfg.out_dir).expect("checkpoint");
     let (_, meta) = FusionModel::load_any(&ckpt, Device::Cpu).unwrap();
     assert_eq!(meta.preprocessing.lidar_input, LidarInput::FullScan);
+    // The RGB filter of the run (the test config's Triangle) is recorded for inference.
+    assert_eq!(meta.preprocessing.resize, fd_nn::ResizeFilter::Triangle);
     let log = std::fs::read_to_string(cfg.out_dir.join("val.jsonl")).unwrap();
     assert!(log.contains("rmse_mm"), "{log}");
 

@@ -186,7 +186,6 @@ fn scenario(s1_steps: u64, s2_steps: u64) -> Figures {
     assert!(train_frames.iter().any(|f| f.camera == Camera::Right));
     let stage1 = Stage1Model::load(&s.stage1_dir, Device::Cpu).unwrap();
     let teacher_cfg = TeacherConfig {
-        resize: s.stage1_cfg.data.resize,
         ..TeacherConfig::default()
     };
 
@@ -372,7 +371,6 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     let cache = s.root.join("teacher");
     let train_frames = frames(&s.drive.split_dir.join("train_files.txt"));
     let cfg = TeacherConfig {
-        resize: s.stage1_cfg.data.resize,
         ..TeacherConfig::default()
     };
     let t = generate_teacher(&stage1, &raw, &train_frames, &cache, &cfg, &mut |_| {
