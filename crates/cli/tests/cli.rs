@@ -679,31 +679,8 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
 fn eval_scores_submission_files_on_a_completion_val_selection() {
     use fd_kitti::completion::{submission_file_name, CompletionSet};
     let tmp = tempfile::tempdir().unwrap();
-    let drive = fd_synth::generate_drive(
-        &fd_synth::SynthConfig {
-            frames: 10,
-            seed: 2,
-            width: 320,
-            height: 96,
-            ..fd_synth::SynthConfig::default()
-        },
-        &tmp.path().join("kitti"),
-        &|_, _| (),
-    )
-    .unwrap();
     // GT (and GT × 1.1) within the metrics' 80 m clamp, so only quantisation is left.
-    let opts = fd_synth::completion::CompletionLayoutOptions {
-        gt_max_depth_m: 70.0,
-        ..fd_synth::completion::CompletionLayoutOptions::for_drive(&drive)
-            .with_crop(fd_geom::ImageSize::new(300, 80))
-    };
-    let layout = fd_synth::completion::write_completion_layout(
-        &drive,
-        &tmp.path().join("completion"),
-        &opts,
-        &|_, _| (),
-    )
-    .unwrap();
+    let layout = common::completion_layout(tmp.path(), 2, |o| o.gt_max_depth_m = 70.0);
     let dataset = layout.dataset();
     let frames = dataset.frames(CompletionSet::ValSelection).unwrap();
     assert!(!frames.is_empty());

@@ -32,30 +32,7 @@ fn sorted_names(dir: &Path) -> Vec<String> {
 #[test]
 fn infer_and_eval_on_a_completion_layout() {
     let tmp = tempfile::tempdir().unwrap();
-    let drive = fd_synth::generate_drive(
-        &fd_synth::SynthConfig {
-            frames: 10,
-            seed: 7,
-            width: 320,
-            height: 96,
-            ..fd_synth::SynthConfig::default()
-        },
-        &tmp.path().join("kitti"),
-        &|_, _| (),
-    )
-    .unwrap();
-    let opts = fd_synth::completion::CompletionLayoutOptions {
-        selection_frames: vec![2, 5],
-        ..fd_synth::completion::CompletionLayoutOptions::for_drive(&drive)
-            .with_crop(fd_geom::ImageSize::new(300, 80))
-    };
-    let layout = fd_synth::completion::write_completion_layout(
-        &drive,
-        &tmp.path().join("completion"),
-        &opts,
-        &|_, _| (),
-    )
-    .unwrap();
+    let layout = common::completion_layout(tmp.path(), 7, |o| o.selection_frames = vec![2, 5]);
     let root = s(&layout.root);
 
     let arch = Architecture::depth_only(Fusion::Feature);

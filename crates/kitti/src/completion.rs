@@ -739,7 +739,13 @@ impl CompletionDataset {
             _ => {
                 let gt = self.read_gt(frame)?;
                 let gt_path = self.gt_path(frame).unwrap_or_default();
-                expect_depth_size(&gt_path, gt.size(), size, &sparse_path)?;
+                image_io::expect_size_of(
+                    "depth map",
+                    &gt_path,
+                    gt.size(),
+                    size,
+                    &format!("the sparse input {}", sparse_path.display()),
+                )?;
                 Some(gt)
             }
         };
@@ -793,24 +799,6 @@ impl CompletionDataset {
         sample.crop = Some(window);
         Ok(sample)
     }
-}
-
-fn expect_depth_size(
-    path: &Path,
-    actual: ImageSize,
-    expected: ImageSize,
-    other: &Path,
-) -> Result<(), KittiError> {
-    if actual == expected {
-        return Ok(());
-    }
-    Err(KittiError::malformed(
-        path,
-        format!(
-            "depth map is {actual} but the sparse input {} is {expected}",
-            other.display()
-        ),
-    ))
 }
 
 /// The file name of a frame's prediction in a submission folder, named like its input:

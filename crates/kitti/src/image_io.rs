@@ -129,13 +129,24 @@ pub fn expect_size(
     expected: ImageSize,
     expected_from: &str,
 ) -> Result<(), KittiError> {
+    expect_size_of("image", path, actual, expected, expected_from)
+}
+
+/// [`expect_size`] for any raster `what` (e.g. `"depth map"`).
+pub fn expect_size_of(
+    what: &str,
+    path: &Path,
+    actual: ImageSize,
+    expected: ImageSize,
+    expected_from: &str,
+) -> Result<(), KittiError> {
     if actual == expected {
         return Ok(());
     }
     Err(KittiError::malformed(
         path,
         format!(
-            "image is {}x{} but {expected_from} says {}x{}",
+            "{what} is {}x{} but {expected_from} says {}x{}",
             actual.width, actual.height, expected.width, expected.height
         ),
     ))

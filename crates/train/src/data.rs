@@ -304,21 +304,24 @@ impl TrainDataset {
         })?;
         let listed = ds.frames(fd_kitti::completion::CompletionSet::Train)?;
         let total = listed.len();
-        let keep: Option<std::collections::HashSet<&FrameRef>> = only.map(|o| o.iter().collect());
-        let has_inputs = |f: &FrameRef| {
-            let cf = CompletionFrame::Train(f.clone());
-            ds.sparse_path(&cf).is_file() && ds.image_path(&cf).is_ok()
-        };
-        let frames: Vec<FrameRef> = listed
+        // Listed frames have their velodyne_raw map; each also needs its RGB (checked once).
+        let available: std::collections::HashSet<FrameRef> = listed
             .into_iter()
+            .filter(|cf| ds.image_path(cf).is_ok())
             .filter_map(|cf| cf.frame_ref().cloned())
+            .collect();
+        let keep: Option<std::collections::HashSet<&FrameRef>> = only.map(|o| o.iter().collect());
+        let mut frames: Vec<FrameRef> = available
+            .iter()
             .filter(|f| keep.as_ref().is_none_or(|k| k.contains(f)))
             .filter(|f| {
-                [f.neighbour(-1), Some(f.clone()), f.neighbour(1)]
+                [f.neighbour(-1), f.neighbour(1)]
                     .iter()
-                    .all(|n| n.as_ref().is_some_and(has_inputs))
+                    .all(|n| n.as_ref().is_some_and(|n| available.contains(n)))
             })
+            .cloned()
             .collect();
+        frames.sort();
         tracing::info!(
             "completion training set: {} of {total} frames have both neighbours with inputs",
             frames.len()

@@ -12,9 +12,9 @@ use fd_geom::{
 use fd_kitti::completion::{CompletionDataset, CompletionFrame};
 use fd_kitti::{FrameRef, KittiRaw, RgbImage};
 use fd_metrics::{
-    completion_metrics, disparity_to_depth, eigen_metrics_from_disparity, resize_bilinear_cv2,
-    CompletionConfig, CompletionMetrics, CropRule, EigenConfig, EigenMetrics, MetricsAccumulator,
-    Scaling, SplitSummary,
+    completion_metrics, disparity_to_depth, eigen_metrics, resize_bilinear_cv2, CompletionConfig,
+    CompletionMetrics, CropRule, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling,
+    SplitSummary,
 };
 use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
 use fd_nn::layers::resize_bilinear;
@@ -275,13 +275,16 @@ pub fn evaluate_with(
         let disp = predict(&frame)?;
         let gt_m = read_gt(raw, f, gt, frame.native_size)?;
         let id = format!("{} {} {:?}", f.drive.folder(), f.frame, f.camera);
+        let err = |e: fd_metrics::MetricsError| TrainError::Config(format!("{id}: {e}"));
+        // The official path (cv2-bilinear disparity to the GT size, then 1/x), once per frame.
+        let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
         for ((_, scaling), acc) in protocols.iter().zip(accs.iter_mut()) {
             let cfg = EigenConfig {
                 scaling: *scaling,
                 ..EigenConfig::default()
             };
-            let ev = eigen_metrics_from_disparity(&disp, &gt_m, Some(&frame.lidar_native_m), &cfg)
-                .map_err(|e| TrainError::Config(format!("{id}: {e}")))?;
+            let ev =
+                eigen_metrics(&depth, &gt_m, Some(&frame.lidar_native_m), &cfg).map_err(err)?;
             acc.push(id.clone(), ev);
         }
     }
@@ -347,8 +350,8 @@ pub fn evaluate_completion_with(
                 crop: CropRule::None,
                 ..EigenConfig::default()
             };
-            let ev = eigen_metrics_from_disparity(&disp, &gt_m, Some(&frame.lidar_native_m), &cfg)
-                .map_err(err)?;
+            let ev =
+                eigen_metrics(&depth, &gt_m, Some(&frame.lidar_native_m), &cfg).map_err(err)?;
             let (pred, median_scaling) = match p {
                 Protocol::MedianGt => (depth.clone(), true),
                 _ => (depth.scaled(ev.ratio), false),

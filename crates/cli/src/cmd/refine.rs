@@ -29,11 +29,7 @@ fn run_config(args: &RefineArgs) -> Result<RefineRunConfig> {
 pub fn run(args: RefineArgs) -> Result<()> {
     let cfg = run_config(&args)?;
     if args.run.print_config {
-        print!(
-            "{}",
-            toml::to_string(&cfg).context("formatting the configuration")?
-        );
-        return Ok(());
+        return super::train::print_config(&cfg);
     }
     for (what, path, flag) in [
         ("stage-1 checkpoint", &cfg.stage1_checkpoint, "--stage1"),

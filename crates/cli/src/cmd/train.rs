@@ -148,15 +148,20 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     Ok(cfg)
 }
 
+/// Prints a run configuration as TOML (`--print-config`; the output is a valid `--config`).
+pub(crate) fn print_config(cfg: &impl serde::Serialize) -> Result<()> {
+    print!(
+        "{}",
+        toml::to_string(cfg).context("formatting the configuration")?
+    );
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(args: TrainArgs) -> Result<()> {
     let cfg = run_config(&args)?;
     if args.run.print_config {
-        print!(
-            "{}",
-            toml::to_string(&cfg).context("formatting the configuration")?
-        );
-        return Ok(());
+        return super::train::print_config(&cfg);
     }
     anyhow::ensure!(
         !cfg.data_dir.as_os_str().is_empty()

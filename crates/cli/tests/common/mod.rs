@@ -33,3 +33,34 @@ pub fn s(p: &Path) -> &str {
 pub fn refs(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
 }
+
+/// A 10-frame 320×96 synthetic drive (`seed`) under `tmp/kitti`, written in the depth-completion
+/// layout under `tmp/completion` with a 300×80 crop; `edit` adjusts the layout options.
+pub fn completion_layout(
+    tmp: &Path,
+    seed: u64,
+    edit: impl FnOnce(&mut fd_synth::completion::CompletionLayoutOptions),
+) -> fd_synth::completion::SynthCompletion {
+    let drive = fd_synth::generate_drive(
+        &fd_synth::SynthConfig {
+            frames: 10,
+            seed,
+            width: 320,
+            height: 96,
+            ..fd_synth::SynthConfig::default()
+        },
+        &tmp.join("kitti"),
+        &|_, _| (),
+    )
+    .expect("synthetic drive");
+    let mut opts = fd_synth::completion::CompletionLayoutOptions::for_drive(&drive)
+        .with_crop(fd_geom::ImageSize::new(300, 80));
+    edit(&mut opts);
+    fd_synth::completion::write_completion_layout(
+        &drive,
+        &tmp.join("completion"),
+        &opts,
+        &|_, _| (),
+    )
+    .expect("completion layout")
+}
