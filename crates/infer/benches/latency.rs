@@ -14,7 +14,7 @@
 //! on a shared 2-core machine two OpenMP threads spin against other processes and the forward
 //! takes several times longer), device from `FUSIONDEPTH_DEVICE` (default cpu).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -65,6 +65,16 @@ fn setup() -> Setup {
     }
 }
 
+/// The checkpoint loaded with `opts`, and again with GDC post-processing by `gdc`.
+fn predictors(ckpt: &Path, opts: PredictorOptions, gdc: GdcParams) -> (Predictor, Predictor) {
+    let pred = Predictor::load(ckpt, opts.clone()).expect("predictor");
+    let with_gdc = PredictorOptions {
+        gdc: Some(gdc),
+        ..opts
+    };
+    (pred, Predictor::load(ckpt, with_gdc).expect("predictor"))
+}
+
 /// Prints the mean stage times of the end-to-end runs.
 fn print_stages(group: &str, runs: [(&str, StageTimings, u32); 2], threads: i32) {
     for (label, s, k) in runs {
@@ -106,15 +116,7 @@ fn latency(c: &mut Criterion, setup: &Setup) {
         beams: BeamMode::Checkpoint,
         ..PredictorOptions::default()
     };
-    let pred = Predictor::load(ckpt, opts.clone()).expect("predictor");
-    let pred_gdc = Predictor::load(
-        ckpt,
-        PredictorOptions {
-            gdc: Some(GdcParams::fusiondepth_beams()),
-            ..opts
-        },
-    )
-    .expect("predictor");
+    let (pred, pred_gdc) = predictors(ckpt, opts, GdcParams::fusiondepth_beams());
     let raw = KittiRaw::new(&drive.root);
     let drive_id = DriveId::parse(&format!("{}/{}", drive.date, drive.drive)).expect("drive id");
     let frame = FrameRef::new(drive_id, 4, Camera::Left);
@@ -169,15 +171,7 @@ fn completion_latency(c: &mut Criterion, setup: &Setup) {
         device,
         ..PredictorOptions::default()
     };
-    let pred = Predictor::load(ckpt, opts.clone()).expect("predictor");
-    let pred_gdc = Predictor::load(
-        ckpt,
-        PredictorOptions {
-            gdc: Some(GdcParams::completion()),
-            ..opts
-        },
-    )
-    .expect("predictor");
+    let (pred, pred_gdc) = predictors(ckpt, opts, GdcParams::completion());
     let sink = CompletionSink::new(
         SubmissionWriter::new(tmp.path().join("submission")),
         std::slice::from_ref(&frame),

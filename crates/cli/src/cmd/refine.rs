@@ -51,15 +51,6 @@ pub fn run(args: RefineArgs) -> Result<()> {
         fd_train::refine::train_refine(&cfg, progress)
             .with_context(|| format!("stage-2 training into {}", cfg.out_dir.display()))
     })?;
-    println!(
-        "trained the RefineNet {} steps ({} in this run, {:.2} samples/s); last checkpoint: {}",
-        summary.steps,
-        summary.steps_this_run,
-        summary.samples_per_s,
-        summary
-            .last_checkpoint
-            .as_deref()
-            .map_or_else(|| "none".into(), |p| p.display().to_string())
-    );
+    super::train::print_summary("trained the RefineNet", &summary);
     Ok(())
 }

@@ -148,6 +148,20 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     Ok(cfg)
 }
 
+/// Prints what a training run did (`what`: e.g. "trained the RefineNet").
+pub(crate) fn print_summary(what: &str, summary: &TrainSummary) {
+    println!(
+        "{what} {} steps ({} in this run, {:.2} samples/s); last checkpoint: {}",
+        summary.steps,
+        summary.steps_this_run,
+        summary.samples_per_s,
+        summary
+            .last_checkpoint
+            .as_deref()
+            .map_or_else(|| "none".into(), |p| p.display().to_string())
+    );
+}
+
 /// Prints a run configuration as TOML (`--print-config`; the output is a valid `--config`).
 pub(crate) fn print_config(cfg: &impl serde::Serialize) -> Result<()> {
     print!(
@@ -182,16 +196,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.data_dir.display()
     );
     let summary = train_with_progress(&cfg)?;
-    println!(
-        "trained {} steps ({} in this run, {:.2} samples/s); last checkpoint: {}",
-        summary.steps,
-        summary.steps_this_run,
-        summary.samples_per_s,
-        summary
-            .last_checkpoint
-            .as_deref()
-            .map_or_else(|| "none".into(), |p| p.display().to_string())
-    );
+    print_summary("trained", &summary);
     println!(
         "logs: {0}/log.csv, {0}/val.jsonl, {0}/loss_curve.png",
         cfg.out_dir.display()
