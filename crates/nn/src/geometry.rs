@@ -106,9 +106,9 @@ pub fn transformation_from_parameters(
     }
 }
 
-/// Pixel coordinates `(u, v, 1)` as a `[3, H·W]` f32 tensor (u = column, v = row, integers).
-pub fn pixel_grid(h: i64, w: i64, device: Device) -> Tensor {
-    let opts = (Kind::Float, device);
+/// Pixel coordinates `(u, v, 1)` as a `[3, H·W]` tensor of `kind` (u = column, v = row, integers).
+pub fn pixel_grid(h: i64, w: i64, kind: Kind, device: Device) -> Tensor {
+    let opts = (kind, device);
     let u = Tensor::arange(w, opts)
         .view([1, w])
         .expand([h, w], false)
@@ -132,7 +132,7 @@ pub fn backproject(depth: &Tensor, inv_k: &Tensor) -> Tensor {
         inv_k.shallow_clone()
     };
     let k3 = inv_k.narrow(1, 0, 3).narrow(2, 0, 3);
-    let pix = pixel_grid(h, w, depth.device());
+    let pix = pixel_grid(h, w, depth.kind(), depth.device());
     let rays = k3.matmul(&pix); // [B,3,HW]
     (depth.reshape([b, 1, h * w]) * rays).view([b, 3, h, w])
 }

@@ -12,6 +12,7 @@ use fd_nn::nets::DepthInput;
 use fd_nn::pth::{read_pth, PthEntry, Value};
 use fd_nn::raw::DType;
 use fd_nn::{Architecture, FusionModel};
+use tch::Kind;
 
 #[test]
 fn genuine_pose_pth_equals_the_bundle_and_reproduces_the_poses() {
@@ -35,34 +36,33 @@ fn genuine_pose_pth_equals_the_bundle_and_reproduces_the_poses() {
         assert_eq!(t.to_f64_vec(), b.to_f64_vec(), "{k}");
     }
 
-    // The same poses with the decoder loaded from the genuine file.
+    // The decoder loaded from the genuine file gives the same poses, bit for bit, as the one
+    // rebuilt from the f16 bundle (same values: pose.pth holds them widened to f32). Parity of
+    // those poses with the official outputs is `parity_eval`'s.
+    let from_bundle = official_model(&dir);
     let mut model = official_model(&dir);
     let sd = read_state_dict(&dir.join("pose.pth")).unwrap();
     assert_eq!(model.load_stem("pose", &sd).unwrap(), 8);
-    let x = inputs(&dir);
-    let want = eval_outputs(&dir);
-    let pose = model.nets.pose.as_ref().unwrap();
-    let [prev, cur, next] = &x.color;
-    let [pp, pc, pn] = &x.pdr;
-    let poses = tch::no_grad(|| pose.predict_t([prev, cur, next], Some([pp, pc, pn]), false));
-    for (tag, p) in [("m1", &poses.prev), ("p1", &poses.next)] {
-        assert_rel_to_max(
-            &format!("pose.pth axisangle.{tag}"),
-            &p.axisangle,
-            &want[&format!("pose.axisangle.{tag}")],
-            1e-4,
+    let x = inputs(&dir, Kind::Float);
+    let predict = |m: &fd_nn::FusionModel| {
+        let pose = m.nets.pose.as_ref().unwrap();
+        let [prev, cur, next] = &x.color;
+        let [pp, pc, pn] = &x.pdr;
+        tch::no_grad(|| pose.predict_t([prev, cur, next], Some([pp, pc, pn]), false))
+    };
+    let (poses, want) = (predict(&model), predict(&from_bundle));
+    for (tag, p, w) in [
+        ("m1", &poses.prev, &want.prev),
+        ("p1", &poses.next, &want.next),
+    ] {
+        assert!(p.axisangle.equal(&w.axisangle), "pose.pth axisangle.{tag}");
+        assert!(
+            p.translation.equal(&w.translation),
+            "pose.pth translation.{tag}"
         );
-        assert_rel_to_max(
-            &format!("pose.pth translation.{tag}"),
-            &p.translation,
-            &want[&format!("pose.translation.{tag}")],
-            1e-4,
-        );
-        assert_rel_to_max(
-            &format!("pose.pth cam_T_cam.{tag}"),
-            &p.src_from_cur,
-            &want[&format!("pose.cam_T_cam.{tag}")],
-            1e-4,
+        assert!(
+            p.src_from_cur.equal(&w.src_from_cur),
+            "pose.pth cam_T_cam.{tag}"
         );
     }
 }
@@ -166,26 +166,28 @@ fn official_pth_folder_loads_and_reproduces_the_fused_disparities() {
     assert_eq!(meta.architecture, Architecture::default());
     assert_eq!(meta.input_hw, [96, 320]);
     assert_eq!(meta.stage, Stage::Stage2);
-    let x = inputs(&dir);
-    let want = eval_outputs(&dir);
-    let fwd = tch::no_grad(|| {
-        model.nets.depth.forward_t(
-            &DepthInput {
-                color: &x.color[1],
-                pdr: Some(&x.pdr[1]),
-                lidar_div100: None,
-            },
-            false,
-        )
-    })
-    .unwrap();
+    // Bit for bit the networks rebuilt from the f16 bundle: the same values, so the same
+    // outputs on any CPU (parity with the official outputs is `parity_eval`'s).
+    let x = inputs(&dir, Kind::Float);
+    let from_bundle = official_model(&dir);
+    let forward = |m: &FusionModel| {
+        tch::no_grad(|| {
+            m.nets.depth.forward_t(
+                &DepthInput {
+                    color: &x.color[1],
+                    pdr: Some(&x.pdr[1]),
+                    lidar_div100: None,
+                },
+                false,
+            )
+        })
+        .unwrap()
+    };
+    let (fwd, want) = (forward(&model), forward(&from_bundle));
     for s in 0..4 {
-        let key = format!("disp_fused.s{s}");
-        assert_abs(
-            &format!("official .pth folder {key}"),
-            &fwd.out.disp[s],
-            &want[&key],
-            1e-5,
+        assert!(
+            fwd.out.disp[s].equal(&want.out.disp[s]),
+            "official .pth folder disp_fused.s{s}"
         );
     }
     // A folder with a decoder but no encoder is refused, naming the file.

@@ -6,6 +6,8 @@
 //! would hide a broken parity check.
 #![warn(missing_docs)]
 
+pub mod spread;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

@@ -136,10 +136,9 @@ pub fn ssim_term(x: &Tensor, y: &Tensor) -> Tensor {
 
 /// Photometric error `[B,1,H,W]` = w·mean_c SSIM term + (1 − w)·mean_c |pred − target|.
 pub fn photometric_error(pred: &Tensor, target: &Tensor, ssim_weight: f64) -> Tensor {
-    let l1 = (target - pred)
-        .abs()
-        .mean_dim(&[1i64][..], true, Kind::Float);
-    let ssim = ssim_term(pred, target).mean_dim(&[1i64][..], true, Kind::Float);
+    let kind = pred.kind();
+    let l1 = (target - pred).abs().mean_dim(&[1i64][..], true, kind);
+    let ssim = ssim_term(pred, target).mean_dim(&[1i64][..], true, kind);
     ssim * ssim_weight + l1 * (1.0 - ssim_weight)
 }
 
@@ -151,16 +150,18 @@ pub fn smooth_loss(disp: &Tensor, img: &Tensor) -> Tensor {
     let dy = |t: &Tensor| t.narrow(2, 0, h - 1) - t.narrow(2, 1, h - 1);
     let gdx = dx(disp).abs();
     let gdy = dy(disp).abs();
-    let gix = dx(img).abs().mean_dim(&[1i64][..], true, Kind::Float);
-    let giy = dy(img).abs().mean_dim(&[1i64][..], true, Kind::Float);
-    (gdx * (-gix).exp()).mean(Kind::Float) + (gdy * (-giy).exp()).mean(Kind::Float)
+    let kind = disp.kind();
+    let gix = dx(img).abs().mean_dim(&[1i64][..], true, kind);
+    let giy = dy(img).abs().mean_dim(&[1i64][..], true, kind);
+    (gdx * (-gix).exp()).mean(kind) + (gdy * (-giy).exp()).mean(kind)
 }
 
 /// Disparity divided by its per-image spatial mean (+1e-7).
 pub fn mean_normalised(disp: &Tensor) -> Tensor {
-    let mean =
-        disp.mean_dim(&[2i64][..], true, Kind::Float)
-            .mean_dim(&[3i64][..], true, Kind::Float);
+    let kind = disp.kind();
+    let mean = disp
+        .mean_dim(&[2i64][..], true, kind)
+        .mean_dim(&[3i64][..], true, kind);
     disp / (mean + 1e-7)
 }
 
@@ -178,11 +179,11 @@ pub fn lidar_si_loss(depth_m: &Tensor, lidar_m: &Tensor, cfg: &LossConfig) -> (T
     });
     let n = mask.sum(Kind::Int64).int64_value(&[]);
     if n == 0 {
-        return (Tensor::zeros([], (Kind::Float, depth_m.device())), 0);
+        return (Tensor::zeros([], (depth_m.kind(), depth_m.device())), 0);
     }
     let g = depth_m.masked_select(&mask).log() - lidar_m.masked_select(&mask).log();
-    let mean_g = g.mean(Kind::Float);
-    let var = (&g * &g).mean(Kind::Float) - &mean_g * &mean_g * cfg.lidar_variance_focus;
+    let mean_g = g.mean(g.kind());
+    let var = (&g * &g).mean(g.kind()) - &mean_g * &mean_g * cfg.lidar_variance_focus;
     // A rounding-negative variance would give NaN; the floor keeps the value finite.
     (var.clamp_min(0.0).sqrt() * cfg.lidar_weight, n)
 }
@@ -254,11 +255,11 @@ pub fn stage1_losses(
         if s == 0 {
             min_index0 = Some(idx);
         }
-        let photo = to_optimise.mean(Kind::Float);
+        let photo = to_optimise.mean(to_optimise.kind());
         let sm = smooth_loss(&mean_normalised(sc.disp), sc.color_s);
         let loss = &photo + &sm * cfg.smoothness_weight / f64::from(1u32 << s);
         let (si, n) = match cfg.lidar {
-            LidarLoss::Off => (Tensor::zeros([], (Kind::Float, target.device())), 0),
+            LidarLoss::Off => (Tensor::zeros([], (target.kind(), target.device())), 0),
             l => lidar_si_loss(&(sc.depth * l.metres_per_unit()), &lidar_m, cfg),
         };
         lidar_valid[s] = n;
@@ -276,10 +277,10 @@ pub fn stage1_losses(
         let mut it = v.into_iter();
         std::array::from_fn(|_| {
             it.next()
-                .unwrap_or_else(|| Tensor::zeros([], (Kind::Float, target.device())))
+                .unwrap_or_else(|| Tensor::zeros([], (target.kind(), target.device())))
         })
     };
-    let total = total.unwrap_or_else(|| Tensor::zeros([], (Kind::Float, target.device()))) / 4.0;
+    let total = total.unwrap_or_else(|| Tensor::zeros([], (target.kind(), target.device()))) / 4.0;
     let terms = LossTerms {
         photometric: to4(photometric),
         smooth: to4(smooth),

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use fd_nn::checkpoint::{read_safetensors, StateDict};
 use fd_nn::raw::RawTensor;
 use fd_nn::{Architecture, FusionModel, PerScale};
+use fd_testutil::spread::{Distance, F32Runs, Precision, Spread, Values};
 use fd_testutil::Array;
 use tch::{Device, Kind, Tensor};
 
@@ -111,25 +112,25 @@ pub fn tensor(a: &Array, kind: Kind) -> Tensor {
         .to_device(device())
 }
 
-pub fn inputs(dir: &Path) -> Inputs {
+/// README §4.1 inputs as tensors of `kind` (`Kind::Double` for the float64 evaluation).
+pub fn inputs(dir: &Path, kind: Kind) -> Inputs {
     let st = fd_testutil::read_safetensors(&dir.join("net_inputs.safetensors"));
-    let color = |f: &str| {
-        tensor(&st[&format!("color_u8.{f}.s0")], Kind::Uint8).to_kind(Kind::Float) / 255.0
-    };
-    let pdr = |f: &str| tensor(&st[&format!("pdr.{f}")], Kind::Float);
+    let color =
+        |f: &str| tensor(&st[&format!("color_u8.{f}.s0")], Kind::Uint8).to_kind(kind) / 255.0;
+    let pdr = |f: &str| tensor(&st[&format!("pdr.{f}")], kind);
     let idx = st["sparse_m.f0.idx"].i64();
     let val = &st["sparse_m.f0.val"].data;
     let dense = fd_testutil::coo_dense(&idx, val, 2 * 96 * 320);
     let lidar_m = Tensor::from_slice(&dense)
-        .to_kind(Kind::Float)
+        .to_kind(kind)
         .view([2, 1, 96, 320])
         .to_device(device());
     Inputs {
         color: [color("fm1"), color("f0"), color("fp1")],
         pdr: [pdr("fm1"), pdr("f0"), pdr("fp1")],
         lidar_div100: lidar_m / 100.0,
-        k: std::array::from_fn(|s| tensor(&st[&format!("K.s{s}")], Kind::Float)),
-        inv_k: std::array::from_fn(|s| tensor(&st[&format!("inv_K.s{s}")], Kind::Float)),
+        k: std::array::from_fn(|s| tensor(&st[&format!("K.s{s}")], kind)),
+        inv_k: std::array::from_fn(|s| tensor(&st[&format!("inv_K.s{s}")], kind)),
     }
 }
 
@@ -180,6 +181,49 @@ pub fn assert_rel_to_max(name: &str, ours: &Tensor, want: &Array, rel_tol: f64) 
     let d = max_diff(name, ours, want);
     let tol = rel_tol * max_abs(&want.data);
     assert!(d <= tol, "{name}: max|diff| {d:e} > {tol:e}");
+}
+
+/// The tensor kind of a parity run's precision.
+pub fn kind_of(precision: Precision) -> Kind {
+    match precision {
+        Precision::F32 => Kind::Float,
+        Precision::F64 => Kind::Double,
+    }
+}
+
+/// [`official_model`] in `precision` (widening to float64 is exact: the weights are f16).
+pub fn official_model_in(dir: &Path, precision: Precision) -> FusionModel {
+    let mut model = official_model(dir);
+    if precision == Precision::F64 {
+        model.vs.double();
+    }
+    model
+}
+
+/// Records `t` under `name`, and its shape under `name.shape`, for [`check_array`].
+pub fn put(v: &mut Values, name: &str, t: &Tensor) {
+    v.insert(
+        format!("{name}.shape"),
+        t.size().iter().map(|&d| d as f64).collect(),
+    );
+    v.insert(name.to_owned(), values(t));
+}
+
+/// Checks the shape recorded by [`put`], then the values against `want` ([`F32Runs::check`]).
+pub fn check_array(runs: &F32Runs, name: &str, distance: Distance, want: &Array) -> Spread {
+    let shape: Vec<usize> = runs
+        .pair(&format!("{name}.shape"))
+        .0
+        .iter()
+        .map(|&d| d as usize)
+        .collect();
+    assert_eq!(shape, want.shape, "{name}: shape");
+    runs.check(name, distance, &want.data)
+}
+
+/// Kernel variants sample other CPU kernels; on a GPU they would only repeat the default run.
+pub fn with_kernel_variants() -> bool {
+    device() == Device::Cpu
 }
 
 /// `t[..., ::k, ::k]` of batch item 0.

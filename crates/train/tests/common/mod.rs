@@ -65,21 +65,18 @@ pub fn tensor(a: &Array, kind: Kind) -> Tensor {
         .view(shape.as_slice())
 }
 
-/// README §4.1: the official input dict as a [`TrainBatch`] (no jitter, no flip).
-pub fn fixture_batch(dir: &Path) -> TrainBatch {
+/// README §4.1: the official input dict as a [`TrainBatch`] of `kind` (no jitter, no flip);
+/// `Kind::Double` gives the float64 evaluation the parity tolerances are measured against.
+pub fn fixture_batch(dir: &Path, kind: Kind) -> TrainBatch {
     let st = fd_testutil::read_safetensors(&dir.join("net_inputs.safetensors"));
-    let color = |key: &str| tensor(&st[key], Kind::Uint8).to_kind(Kind::Float) / 255.0;
-    let pdr = |f: &str| tensor(&st[&format!("pdr.{f}")], Kind::Float);
+    let color = |key: &str| tensor(&st[key], Kind::Uint8).to_kind(kind) / 255.0;
+    let pdr = |f: &str| tensor(&st[&format!("pdr.{f}")], kind);
     let idx = st["sparse_m.f0.idx"].i64();
     let dense = fd_testutil::coo_dense(&idx, &st["sparse_m.f0.val"].data, 2 * 96 * 320);
     let lidar_m = Tensor::from_slice(&dense)
-        .to_kind(Kind::Float)
+        .to_kind(kind)
         .view([2, 1, 96, 320]);
-    let per_batch = |key: String| {
-        tensor(&st[&key], Kind::Float)
-            .unsqueeze(0)
-            .repeat([2, 1, 1])
-    };
+    let per_batch = |key: String| tensor(&st[&key], kind).unsqueeze(0).repeat([2, 1, 1]);
     let frames = PerFrame {
         prev: color("color_u8.fm1.s0"),
         cur: color("color_u8.f0.s0"),
