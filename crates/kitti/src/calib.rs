@@ -66,7 +66,8 @@ impl Camera {
 #[derive(Debug, Clone)]
 pub struct CalibFile {
     path: PathBuf,
-    entries: BTreeMap<String, String>,
+    /// Key → (1-based line number, value text); a repeated key keeps its last line.
+    entries: BTreeMap<String, (usize, String)>,
 }
 
 impl CalibFile {
@@ -97,7 +98,7 @@ impl CalibFile {
                     message: format!("expected `key: values`, found `{line}`"),
                 });
             };
-            entries.insert(key.trim().to_string(), value.trim().to_string());
+            entries.insert(key.trim().to_string(), (i + 1, value.trim().to_string()));
         }
         Ok(Self {
             path: path.to_path_buf(),
@@ -117,9 +118,14 @@ impl CalibFile {
 
     /// The raw text of `key`.
     pub fn text(&self, key: &str) -> Result<&str, KittiError> {
+        self.entry(key).map(|(_, text)| text)
+    }
+
+    /// `key`'s 1-based line number and value text.
+    fn entry(&self, key: &str) -> Result<(usize, &str), KittiError> {
         self.entries
             .get(key)
-            .map(String::as_str)
+            .map(|(line, text)| (*line, text.as_str()))
             .ok_or_else(|| KittiError::MissingKey {
                 path: self.path.clone(),
                 key: key.to_string(),
@@ -128,18 +134,18 @@ impl CalibFile {
 
     /// The values of `key` as numbers; exactly `expected` of them must be present.
     pub fn numbers(&self, key: &str, expected: usize) -> Result<Vec<f64>, KittiError> {
-        let text = self.text(key)?;
+        let (line, text) = self.entry(key)?;
         let mut out = Vec::with_capacity(expected);
         for tok in text.split_whitespace() {
             let v: f64 = tok.parse().map_err(|_| KittiError::Parse {
                 path: self.path.clone(),
-                line: 0,
+                line,
                 message: format!("key `{key}`: `{tok}` is not a number"),
             })?;
             if !v.is_finite() {
                 return Err(KittiError::Parse {
                     path: self.path.clone(),
-                    line: 0,
+                    line,
                     message: format!("key `{key}`: value `{tok}` is not finite"),
                 });
             }
@@ -148,6 +154,7 @@ impl CalibFile {
         if out.len() != expected {
             return Err(KittiError::CalibShape {
                 path: self.path.clone(),
+                line,
                 key: key.to_string(),
                 found: out.len(),
                 expected,
@@ -176,7 +183,7 @@ impl CalibFile {
         if bad(v[0]) || bad(v[1]) {
             return Err(KittiError::Parse {
                 path: self.path.clone(),
-                line: 0,
+                line: self.entry(key)?.0,
                 message: format!("key `{key}`: `{} {}` is not an image size", v[0], v[1]),
             });
         }
@@ -431,13 +438,19 @@ mod tests {
         assert!(e.to_string().contains("R_rect_00"), "{e}");
         let short = V2C.replace(" -2.717806e-01", "");
         let e = Calibration::from_parsed(&parse(C2C), &parse(&short), None).unwrap_err();
+        // Line numbers count from 1: `T` is the third line of V2C.
         assert!(
-            e.to_string().contains("`T` has 2 values, expected 3"),
+            e.to_string()
+                .starts_with("x.txt:3: key `T` has 2 values, expected 3"),
             "{e}"
         );
         let nan = V2C.replace("-2.717806e-01", "abc");
         let e = Calibration::from_parsed(&parse(C2C), &parse(&nan), None).unwrap_err();
+        assert!(e.to_string().starts_with("x.txt:3: key `T`"), "{e}");
         assert!(e.to_string().contains("not a number"), "{e}");
+        let crlf = V2C.replace('\n', "\r\n").replace("-7.631618e-02", "inf");
+        let e = Calibration::from_parsed(&parse(C2C), &parse(&crlf), None).unwrap_err();
+        assert!(e.to_string().starts_with("x.txt:3: key `T`"), "{e}");
         let e = CalibFile::parse(Path::new("y.txt"), "garbage line\n").unwrap_err();
         assert!(e.to_string().starts_with("y.txt:1:"), "{e}");
         let e = CalibFile::read(Path::new("/nonexistent/calib_cam_to_cam.txt")).unwrap_err();

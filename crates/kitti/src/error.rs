@@ -28,7 +28,7 @@ pub enum KittiError {
     Parse {
         /// The file.
         path: PathBuf,
-        /// 1-based line number (0 when not line-specific).
+        /// 1-based line number.
         line: usize,
         /// What is wrong.
         message: String,
@@ -42,10 +42,12 @@ pub enum KittiError {
         key: String,
     },
     /// A calibration key has the wrong number of values.
-    #[error("{}: key `{key}` has {found} values, expected {expected}", .path.display())]
+    #[error("{}:{line}: key `{key}` has {found} values, expected {expected}", .path.display())]
     CalibShape {
         /// The calibration file.
         path: PathBuf,
+        /// The key's 1-based line number.
+        line: usize,
         /// The key.
         key: String,
         /// Values found.

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 pub struct SplitEntry {
     /// The frame the line names.
     pub frame: FrameRef,
-    /// Its 1-based line number in the file (0 for entries not read from a file).
+    /// Its 1-based line number in the file.
     pub line: usize,
 }
 
