@@ -1,5 +1,6 @@
 //! 8-bit RGB images (KITTI `image_02`/`image_03`, PNG originals or the JPEGs monodepth2 reads)
 //! read into [`image::RgbImage`], size checks against the calibration, and atomic PNG/JPEG writes.
+//! 16-bit colour PNGs (machine-vision and HDR cameras) are scaled to 8 bits on reading.
 
 use crate::atomic::write_bytes_atomic;
 use crate::KittiError;
@@ -13,12 +14,16 @@ pub use image::RgbImage;
 /// The JPEG quality monodepth2's README converts KITTI PNGs with.
 pub const MONODEPTH2_JPEG_QUALITY: u8 = 92;
 
+/// Says once per process that 16-bit colour is being scaled, instead of once per frame.
+static SCALED_16_BIT: std::sync::Once = std::sync::Once::new();
+
 /// How many trailing bytes of a JPEG are searched for the end-of-image marker.
 const JPEG_EOI_SEARCH_BYTES: usize = 4096;
 
-/// Reads an 8-bit PNG or JPEG (the content decides, not the extension) as RGB; grey images are
-/// replicated to three channels and alpha is dropped. A missing, unreadable, corrupt, truncated
-/// or 16-bit file is an error naming the path.
+/// Reads a PNG or JPEG (the content decides, not the extension) as 8-bit RGB; grey images are
+/// replicated to three channels, alpha is dropped and 16-bit colour is scaled to 8 bits
+/// (`round(v · 255 / 65535)`, logged once per process). A missing, unreadable, corrupt or
+/// truncated file, or a 16-bit grey one (a depth map), is an error naming the path.
 pub fn read_rgb(path: &Path) -> Result<RgbImage, KittiError> {
     let bytes = read_file(path, "image")?;
     decode_rgb(path, &bytes)
@@ -32,12 +37,20 @@ pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage, KittiError> {
         | DynamicImage::ImageLumaA8(_)
         | DynamicImage::ImageRgb8(_)
         | DynamicImage::ImageRgba8(_) => {}
+        DynamicImage::ImageRgb16(_) | DynamicImage::ImageRgba16(_) => {
+            SCALED_16_BIT.call_once(|| {
+                tracing::info!(
+                    "{}: 16-bit colour image scaled to 8 bits (so are any others this run)",
+                    path.display()
+                )
+            });
+        }
         other => {
             return Err(KittiError::malformed(
                 path,
                 format!(
-                    "{format:?} image has pixel type {:?}; expected 8-bit RGB or grey \
-                     (a 16-bit grey PNG is a depth map: read it with depth_io)",
+                    "{format:?} image has pixel type {:?}; expected 8- or 16-bit RGB, or \
+                     8-bit grey (a 16-bit grey PNG is a depth map: read it with depth_io)",
                     other.color()
                 ),
             ))

@@ -100,6 +100,45 @@ fn corrupt_and_truncated_images_name_the_file() {
 }
 
 #[test]
+fn sixteen_bit_colour_images_are_scaled_to_eight_bits() {
+    let dir = tempfile::tempdir().unwrap();
+    let levels = [0u16, 1, 128, 129, 257, 32_767, 32_896, 65_534, 65_535];
+    let w = levels.len() as u32;
+    let rgb16 = image::ImageBuffer::<image::Rgb<u16>, Vec<u16>>::from_fn(w, 2, |x, y| {
+        let v = levels[x as usize];
+        image::Rgb([v, 65_535 - v, if y == 0 { v } else { 0 }])
+    });
+    let rgb_path = dir.path().join("rgb16.png");
+    rgb16.save(&rgb_path).unwrap();
+    let rgba16 = image::ImageBuffer::<image::Rgba<u16>, Vec<u16>>::from_fn(w, 2, |x, y| {
+        let p = rgb16.get_pixel(x, y).0;
+        image::Rgba([p[0], p[1], p[2], (x as u16) * 1000])
+    });
+    let rgba_path = dir.path().join("rgba16.png");
+    rgba16.save(&rgba_path).unwrap();
+    let to8 = |v: u16| (f64::from(v) * 255.0 / 65_535.0).round() as u8;
+    for path in [&rgb_path, &rgba_path] {
+        let img = read_rgb(path).unwrap();
+        assert_eq!((img.width(), img.height()), (w, 2));
+        for (x, y, p) in img.enumerate_pixels() {
+            let want = rgb16.get_pixel(x, y).0.map(to8);
+            // Alpha is dropped, as for 8-bit RGBA: the colour does not depend on it.
+            assert_eq!(p.0, want, "{} pixel ({x}, {y})", path.display());
+        }
+    }
+    // 16-bit grey stays refused: in KITTI layouts it is a depth map.
+    let grey16 =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(4, 4, image::Luma([300]));
+    let grey_path = dir.path().join("grey16.png");
+    grey16.save(&grey_path).unwrap();
+    assert_names(
+        &read_rgb(&grey_path).unwrap_err(),
+        "grey16.png",
+        "depth map",
+    );
+}
+
+#[test]
 fn png16_round_trip_within_quantisation() {
     let dir = tempfile::tempdir().unwrap();
     let mut r = rng();
