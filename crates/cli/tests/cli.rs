@@ -118,6 +118,39 @@ fn pipeline_on_a_synthetic_drive() {
         scaled < 1e-3,
         "median-scaled half-depth prediction abs_rel {scaled}"
     );
+
+    // A prediction with NaN is refused, naming the file and the count; one of another aspect
+    // ratio is scored with a warning naming it.
+    let preds = tmp.path().join("bad_preds");
+    std::fs::create_dir_all(&preds).unwrap();
+    for entry in std::fs::read_dir(&gt).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, preds.join(p.file_name().unwrap())).unwrap();
+    }
+    let first = preds.join("000000.npy");
+    let mut nan = fd_kitti::depth_io::read_depth(&first).unwrap();
+    for v in &mut nan.as_mut_slice()[100..103] {
+        *v = f32::NAN;
+    }
+    fd_kitti::depth_io::write_depth_npy(&first, &nan).unwrap();
+    let eval_preds = || fusiondepth(&["eval", "--gt", s(&gt), "--pred", s(&preds)]);
+    let out = eval_preds();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("000000.npy") && err.contains("3 of 53248 prediction values are NaN"),
+        "{err}"
+    );
+    let square =
+        fd_geom::DepthMap::from_vec(fd_geom::ImageSize::new(10, 10), vec![5.0; 100]).unwrap();
+    fd_kitti::depth_io::write_depth_npy(&first, &square).unwrap();
+    let out = eval_preds();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("warning") && err.contains("000000.npy") && err.contains("10x10"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -53,15 +53,41 @@ pub(crate) fn find(dir: &Path, stem: &str) -> Result<PathBuf> {
     )
 }
 
+/// Largest relative difference between a prediction's and the GT's aspect ratio that is
+/// resized without a warning: KITTI's 1242×375 and the network's 640×192 differ by 0.6 %.
+const ASPECT_WARN_REL: f64 = 0.02;
+
 /// A prediction as metric depth at the GT size. Disparities are resized as disparities
 /// (cv2 bilinear) and inverted, as the official script does; depths at another size are
-/// resized the same way through their inverse.
+/// resized the same way through their inverse. Non-finite values are an error (they would
+/// otherwise read as "no prediction" and be clamped to the minimum depth); a prediction whose
+/// aspect ratio differs from the GT's by more than 2 % is resized with a warning naming `path`.
 pub(crate) fn prediction_at(
     pred: DepthMap,
     kind: PredKind,
     scale: f32,
     gt: &DepthMap,
+    path: &Path,
 ) -> Result<DepthMap> {
+    let non_finite = pred.as_slice().iter().filter(|v| !v.is_finite()).count();
+    anyhow::ensure!(
+        non_finite == 0,
+        "{}: {non_finite} of {} prediction values are NaN or infinite",
+        path.display(),
+        pred.as_slice().len()
+    );
+    let aspect = |s: fd_geom::ImageSize| s.width as f64 / s.height as f64;
+    let (pred_aspect, gt_aspect) = (aspect(pred.size()), aspect(gt.size()));
+    if (pred_aspect / gt_aspect - 1.0).abs() > ASPECT_WARN_REL {
+        eprintln!(
+            "warning: {}: the prediction is {}x{} (aspect {pred_aspect:.3}) but the GT is {}x{} (aspect {gt_aspect:.3}); resizing it anyway",
+            path.display(),
+            pred.size().width,
+            pred.size().height,
+            gt.size().width,
+            gt.size().height
+        );
+    }
     let disp = match kind {
         PredKind::Disparity => pred,
         PredKind::Depth if pred.size() == gt.size() => return Ok(pred.scaled(scale)),
@@ -77,7 +103,8 @@ pub(crate) fn prediction_at(
     let disp = if disp.size() == gt.size() {
         disp
     } else {
-        resize_bilinear_cv2(&disp, gt.size())?
+        resize_bilinear_cv2(&disp, gt.size())
+            .with_context(|| format!("resizing prediction {}", path.display()))?
     };
     let depth: Vec<f32> = disp
         .as_slice()
@@ -143,8 +170,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         let gt = fd_kitti::depth_io::read_depth(gt_path)?;
         let pred_path = find(pred_dir, stem)?;
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
-        let pred = prediction_at(pred, args.pred_kind, args.pred_scale, &gt)
-            .with_context(|| format!("prediction {}", pred_path.display()))?;
+        let pred = prediction_at(pred, args.pred_kind, args.pred_scale, &gt, &pred_path)?;
         let lidar = match &args.lidar {
             Some(dir) if args.scaling == ScalingArg::Lidar => {
                 let p = find(dir, stem)?;
