@@ -63,6 +63,16 @@ pub enum KittiError {
         /// What is wrong.
         message: String,
     },
+    /// Another running process writes this output folder.
+    #[error("{} is being written by another run ({holder}); wait for it to end or write elsewhere (if that run is gone, delete {})", .dir.display(), .lock.display())]
+    Locked {
+        /// The output folder.
+        dir: PathBuf,
+        /// Who holds it.
+        holder: String,
+        /// The lock file.
+        lock: PathBuf,
+    },
     /// A split-file line whose frame fails a check against the dataset (e.g. a missing file).
     // Not `#[source]`: the message already includes the problem, and a chain printer (`{:#}`)
     // would repeat it.

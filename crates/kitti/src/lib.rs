@@ -13,6 +13,7 @@ pub mod completion;
 pub mod depth_io;
 pub mod error;
 pub mod image_io;
+pub mod lock;
 pub mod object;
 pub mod oxts;
 pub mod pointcloud_io;

@@ -37,8 +37,7 @@ pub fn run(args: GdcArgs) -> Result<()> {
     };
     let (raw, split) = open_split(&args.split)?;
     let frames: Vec<FrameRef> = split.frames().cloned().collect();
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     let sampler = if args.no_sampling {
         None
     } else {
@@ -104,6 +103,7 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
     let total = fd_kitti::split::read_split(&args.split.split)?
         .frames()
         .count();
+    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     let pb = crate::progress::bar(total as u64, "frames");
     let mut failures = Vec::new();
     let mut progress = |p: &fd_train::teacher::TeacherProgress| {

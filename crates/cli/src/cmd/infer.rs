@@ -252,6 +252,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         PlyFrameArg::Rect => PointFrame::Rect,
         PlyFrameArg::Camera => PointFrame::Camera,
     };
+    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     let writer = FrameWriter::new(&args.out, opts);
     let summary = stream(&predictor, sources, Some(&writer), args.prefetch)?;
     report(&summary, &args.out)
@@ -274,6 +275,7 @@ fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
     // The velodyne_raw maps are the whole scan, already projected: nothing to sub-sample.
     let predictor = predictor_with(&args.predict, BeamMode::AsIs, GdcParams::completion())?;
     warn_if_sampled(&predictor);
+    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     // The frames' own (cropped) size; real KITTI frames are all 1216×352.
     let mut sink = CompletionSink::new(SubmissionWriter::new(&args.out).with_size(None), &frames);
     if let Some(dir) = &args.colour_dir {
@@ -354,6 +356,7 @@ pub fn run_detection(args: ExportDetectionArgs) -> Result<()> {
         Some(ids) => ids.len(),
         None => obj.frames(export.camera)?.len(),
     };
+    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     let pb = crate::progress::bar(total as u64, "frames");
     let mut progress = |r: &FrameReport| {
         if let Err(e) = &r.outcome {
