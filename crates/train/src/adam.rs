@@ -43,6 +43,16 @@ impl Adam {
         }
     }
 
+    /// The first parameter (by name) holding a NaN or infinite value, if any.
+    pub fn first_non_finite(&self) -> Option<&str> {
+        tch::no_grad(|| {
+            self.params
+                .iter()
+                .find(|(_, p)| p.isfinite().all().int64_value(&[]) == 0)
+                .map(|(k, _)| k.as_str())
+        })
+    }
+
     /// Clears the gradients.
     pub fn zero_grad(&mut self) {
         for p in self.params.values_mut() {

@@ -30,6 +30,16 @@ pub enum TrainError {
     /// A config file or value is invalid.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// A number of a run configuration is not finite or out of its range.
+    #[error("invalid setting `{key}` = {value}: {rule}")]
+    InvalidSetting {
+        /// The config key, e.g. `optim.lr`.
+        key: String,
+        /// The value given.
+        value: String,
+        /// What it must be.
+        rule: String,
+    },
     /// A data sample could not be built.
     #[error("sample {index} ({frame}): {reason}")]
     Sample {
@@ -47,6 +57,16 @@ pub enum TrainError {
         step: u64,
         /// The value.
         value: f64,
+        /// The newest checkpoint written before it.
+        last_checkpoint: Option<PathBuf>,
+    },
+    /// An optimiser step left non-finite weights; no checkpoint was written from them.
+    #[error("weights are not finite after step {step} (first: `{parameter}`); stopped without writing a checkpoint, the last good checkpoint is {}", .last_checkpoint.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "none".into()))]
+    NonFiniteWeights {
+        /// The optimiser step that produced them.
+        step: u64,
+        /// The first parameter (by name) with a NaN or infinite value.
+        parameter: String,
         /// The newest checkpoint written before it.
         last_checkpoint: Option<PathBuf>,
     },

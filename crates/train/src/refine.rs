@@ -661,14 +661,13 @@ pub fn train_refine(
     cfg: &RefineRunConfig,
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
+    cfg.validate()?;
     let device = fd_nn::parse_device(&cfg.device)?;
     if cfg.torch_threads > 0 {
         tch::set_num_threads(cfg.torch_threads as i32);
     }
-    if cfg.optim.batch_size == 0 {
-        return Err(TrainError::Config("batch_size must be at least 1".into()));
-    }
-    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| TrainError::io(&cfg.out_dir, e))?;
+    // Held to the end of the run: a second run into the same folder is refused.
+    let _lock = fd_kitti::lock::FolderLock::acquire(&cfg.out_dir)?;
     let stage1 = Stage1Model::load(&cfg.stage1_checkpoint, device)?;
     let s1_arch = stage1.model.nets.arch;
     check_refinable(&s1_arch)?;

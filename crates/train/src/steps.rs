@@ -1,11 +1,12 @@
 //! The optimisation loop both stages run: epochs of seeded batches from a background loader, a
-//! per-step torch seed, a NaN stop, Adam, the CSV loss log, validation and checkpoints every N
-//! steps and at epoch ends, and a progress report after every step. A stage supplies its loader,
+//! per-step torch seed, a NaN stop (loss before each step, weights before each checkpoint),
+//! Adam, the effective config and a CSV loss log written from the first step, validation and
+//! checkpoints every N steps and at epoch ends, and a progress report after every step. A stage supplies its loader,
 //! its losses, its validation and its checkpoint writer ([`StepStage`]).
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -17,9 +18,17 @@ use crate::eval::EvalSummary;
 use crate::losses::LossTerms;
 use crate::refine::RefineLossTerms;
 use crate::trainer::{
-    append_line, LossLog, OptimConfig, Schedule, StepReport, TrainSummary, STATE_FILE,
+    append_line, write_file_atomic, LossLog, OptimConfig, Schedule, StepReport, TrainSummary,
+    STATE_FILE,
 };
 use crate::TrainError;
+
+/// The effective run configuration, written into the run folder when the loop starts.
+pub const RUN_CONFIG_FILE: &str = "run_config.json";
+
+/// How often `log.csv` is rewritten between checkpoints, so a run that is watched (or dies)
+/// before its first checkpoint still shows its losses.
+const LOG_WRITE_INTERVAL: Duration = Duration::from_secs(10);
 
 /// Resume state stored next to each checkpoint: the counters and the run's config `C`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -185,7 +194,11 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
     let lp = settings;
+    let config_json = serde_json::to_vec_pretty(&state.config)
+        .map_err(|e| TrainError::Config(format!("run configuration: {e}")))?;
+    write_file_atomic(&lp.out_dir.join(RUN_CONFIG_FILE), &config_json)?;
     let mut log = LossLog::open(lp.out_dir, state.step);
+    let mut log_written: Option<Instant> = None;
     let start_step = state.step;
     let started = Instant::now();
     let mut last_val = None;
@@ -242,8 +255,19 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 }
             }
             let mut ckpt = None;
-            if due(lp.checkpoint_every) {
+            let checkpoint_due = due(lp.checkpoint_every);
+            if checkpoint_due || log_written.is_none_or(|t| t.elapsed() >= LOG_WRITE_INTERVAL) {
                 log.write(&named)?;
+                log_written = Some(Instant::now());
+            }
+            if checkpoint_due {
+                if let Some(parameter) = opt.first_non_finite() {
+                    return Err(TrainError::NonFiniteWeights {
+                        step: state.step,
+                        parameter: parameter.to_owned(),
+                        last_checkpoint,
+                    });
+                }
                 let dir = stage.checkpoint(opt, state)?;
                 ckpt = Some(dir.clone());
                 last_checkpoint = Some(dir);

@@ -495,14 +495,13 @@ pub fn train(
     cfg: &RunConfig,
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
+    cfg.validate()?;
     let device = fd_nn::parse_device(&cfg.device)?;
     if cfg.torch_threads > 0 {
         tch::set_num_threads(cfg.torch_threads as i32);
     }
-    if cfg.optim.batch_size == 0 {
-        return Err(TrainError::Config("batch_size must be at least 1".into()));
-    }
-    std::fs::create_dir_all(&cfg.out_dir).map_err(|e| TrainError::io(&cfg.out_dir, e))?;
+    // Held to the end of the run: a second run into the same folder is refused.
+    let _lock = fd_kitti::lock::FolderLock::acquire(&cfg.out_dir)?;
     let raw = KittiRaw::new(&cfg.data_dir);
     let dataset = Arc::new(match &cfg.completion {
         None => TrainDataset::from_split_file(raw.clone(), &cfg.train_split, cfg.data.clone())?,

@@ -92,25 +92,59 @@ fn interrupted_training_resumes_to_the_same_step_and_weights() {
 }
 
 #[test]
-fn nan_loss_stops_with_the_step_and_keeps_the_last_checkpoint() {
+fn non_finite_weights_or_loss_stop_the_run_and_keep_the_last_good_checkpoint() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let drive = synth::drive(&tmp.path().join("data"), 10, 128, 64);
     let mut cfg = synth::run_config(&drive, &tmp.path().join("run"), [64, 128]);
     cfg.optim.batch_size = 2;
-    cfg.optim.max_steps = Some(4);
+    // Three steps are one epoch of this drive: the run ends with a checkpoint at an epoch end.
+    cfg.optim.max_steps = Some(3);
     cfg.checkpoint_every = 1;
     cfg.model.fusion = Fusion::ImageOnly;
     cfg.model.pose_pdr = false;
-    // A NaN learning rate poisons the weights at the first update: step 2's loss is NaN.
-    cfg.optim.lr = Some(f64::NAN);
-    let err = train(&cfg, &mut |_| ControlFlow::Continue(())).unwrap_err();
-    let msg = err.to_string();
+    train(&cfg, &mut |_| ControlFlow::Continue(())).expect("three good steps");
+
+    // A NaN learning rate is refused before anything runs.
+    let mut nan_lr = cfg.clone();
+    nan_lr.optim.lr = Some(f64::NAN);
+    let msg = train(&nan_lr, &mut |_| ControlFlow::Continue(()))
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("optim.lr") && msg.contains("NaN"), "{msg}");
+
+    // A finite learning rate too large for float32 makes the weights infinite at step 4: with
+    // a checkpoint due after it, the weight check stops the run before writing it.
+    let mut blow_up = cfg.clone();
+    blow_up.resume = true;
+    blow_up.optim.max_steps = Some(6);
+    blow_up.optim.lr = Some(1e39);
+    let msg = train(&blow_up, &mut |_| ControlFlow::Continue(()))
+        .unwrap_err()
+        .to_string();
     assert!(
-        msg.contains("step 2") && msg.contains("step_00000001"),
+        msg.contains("weights are not finite after step 4") && msg.contains("step_00000003"),
         "{msg}"
     );
-    assert!(latest_checkpoint(&cfg.out_dir)
-        .unwrap()
-        .ends_with("step_00000001"));
+    let latest = latest_checkpoint(&cfg.out_dir).unwrap();
+    assert!(latest.ends_with("step_00000003"), "{}", latest.display());
+    assert!(!cfg.out_dir.join("checkpoints/step_00000004").exists());
+    let (model, _) = FusionModel::from_checkpoint(&latest, Device::Cpu).unwrap();
+    for (k, t) in model.vs.variables() {
+        assert!(
+            t.isfinite().all().int64_value(&[]) == 1,
+            "{k} is not finite in the kept checkpoint"
+        );
+    }
+
+    // With no checkpoint due after step 4 (the next epoch ends at step 6), the NaN loss of
+    // step 5 stops it, naming the same checkpoint.
+    blow_up.checkpoint_every = 0;
+    let msg = train(&blow_up, &mut |_| ControlFlow::Continue(()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("loss is") && msg.contains("step 5") && msg.contains("step_00000003"),
+        "{msg}"
+    );
 }
