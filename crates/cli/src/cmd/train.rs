@@ -7,7 +7,6 @@ use fd_geom::sparsify::{BeamRows, BeamSelection};
 use fd_nn::Fusion;
 use fd_train::eval::{GtSource, Protocol};
 use fd_train::{LidarLoss, RunConfig, StepReport, TrainSummary};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::ops::ControlFlow;
 use std::path::Path;
 
@@ -212,28 +211,25 @@ pub(crate) fn train_with_progress(cfg: &RunConfig) -> Result<TrainSummary> {
     })
 }
 
-/// Runs a trainer with a progress bar fed by its step reports; validation results and
-/// checkpoints are printed above the bar.
+/// Runs a trainer with a progress bar fed by its step reports (plain lines when stderr is not a
+/// terminal); validation results and checkpoints are printed above the bar.
 pub(crate) fn with_progress(
     run: impl FnOnce(&mut dyn FnMut(&StepReport) -> ControlFlow<()>) -> Result<TrainSummary>,
 ) -> Result<TrainSummary> {
-    let pb = ProgressBar::new(0);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{spinner} step {pos}/{len} [{bar:30}] {msg} (elapsed {elapsed}, ETA {eta})",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
+    let pb = crate::progress::Progress::new(
+        0,
+        "step",
+        "{spinner} step {pos}/{len} [{bar:30}] {msg} (elapsed {elapsed}, ETA {eta})",
     );
     let mut progress = |r: &StepReport| {
         if pb.length() != Some(r.total_steps) {
             pb.set_length(r.total_steps);
         }
-        pb.set_position(r.step);
         pb.set_message(format!(
             "epoch {} loss {:.4} lr {:.1e} {:.2} samples/s",
             r.epoch, r.loss, r.lr, r.samples_per_s
         ));
+        pb.set_position(r.step);
         if let Some(val) = &r.val {
             let line = |p: Protocol| {
                 val.get(p).map_or_else(String::new, |s| {
