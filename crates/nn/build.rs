@@ -6,5 +6,7 @@ fn main() {
     if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
         println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
         println!("cargo:libtorch_lib={lib}");
+        // Where device.rs looks for libtorch_cuda.so when a CUDA device is asked for.
+        println!("cargo:rustc-env=FD_NN_LIBTORCH_LIB={lib}");
     }
 }

@@ -12,10 +12,35 @@ use clap::Parser;
 fn main() {
     let cli = args::Cli::parse();
     init_logging(cli.verbose);
+    // libtorch's CUDA backend must be loaded before its first CUDA query (a seed, a device
+    // count), or CUDA stays off for the process; `--device` values are checked later.
+    if asks_for_cuda(std::env::args()) {
+        let _ = fd_nn::device::load_cuda_backend();
+    }
     if let Err(err) = cmd::run(cli.command) {
         eprintln!("error: {err:#}");
         std::process::exit(2);
     }
+}
+
+/// Whether the command line names a CUDA device (`--device cuda[:N]` or `--device=cuda...`).
+fn asks_for_cuda(args: impl Iterator<Item = String>) -> bool {
+    let mut previous_was_flag = false;
+    for arg in args {
+        let value = match arg.strip_prefix("--device=") {
+            Some(v) => Some(v.to_owned()),
+            None if previous_was_flag => Some(arg.clone()),
+            None => None,
+        };
+        if value.is_some_and(|v| {
+            let v = v.trim().to_ascii_lowercase();
+            v.starts_with("cuda") || v == "gpu"
+        }) {
+            return true;
+        }
+        previous_was_flag = arg == "--device";
+    }
+    false
 }
 
 fn init_logging(verbose: u8) {
