@@ -26,8 +26,8 @@ use crate::TrainError;
 /// The effective run configuration, written into the run folder when the loop starts.
 pub const RUN_CONFIG_FILE: &str = "run_config.json";
 
-/// How often `log.csv` is rewritten between checkpoints, so a run that is watched (or dies)
-/// before its first checkpoint still shows its losses.
+/// How often new `log.csv` rows are appended between checkpoints, so a run that is watched (or
+/// dies) before its first checkpoint still shows its losses.
 const LOG_WRITE_INTERVAL: Duration = Duration::from_secs(10);
 
 /// Resume state stored next to each checkpoint: the counters and the run's config `C`.
@@ -197,7 +197,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     let config_json = serde_json::to_vec_pretty(&state.config)
         .map_err(|e| TrainError::Config(format!("run configuration: {e}")))?;
     write_file_atomic(&lp.out_dir.join(RUN_CONFIG_FILE), &config_json)?;
-    let mut log = LossLog::open(lp.out_dir, state.step);
+    let mut log = LossLog::open(lp.out_dir, state.step)?;
     let mut log_written: Option<Instant> = None;
     let start_step = state.step;
     let started = Instant::now();
@@ -257,7 +257,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
             let mut ckpt = None;
             let checkpoint_due = due(lp.checkpoint_every);
             if checkpoint_due || log_written.is_none_or(|t| t.elapsed() >= LOG_WRITE_INTERVAL) {
-                log.write(&named)?;
+                log.write()?;
                 log_written = Some(Instant::now());
             }
             if checkpoint_due {
