@@ -45,7 +45,9 @@ fn asks_for_cuda(args: impl Iterator<Item = String>) -> bool {
 
 fn init_logging(verbose: u8) {
     let default = match verbose {
-        0 => "warn,fusiondepth=info",
+        // The libraries' info lines are once per run (a resume, 16-bit images scaled, the size
+        // of a completion training set); per-frame detail stays at debug.
+        0 => "warn,fusiondepth=info,fd_kitti=info,fd_train=info",
         1 => "info",
         _ => "debug",
     };
