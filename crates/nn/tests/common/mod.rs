@@ -147,42 +147,6 @@ pub fn values(t: &Tensor) -> Vec<f64> {
     .expect("values")
 }
 
-pub fn max_abs(v: &[f64]) -> f64 {
-    v.iter().fold(0.0, |m, x| m.max(x.abs()))
-}
-
-/// `|ours − ref|_∞` after checking shapes; prints the figure for the report.
-pub fn max_diff(name: &str, ours: &Tensor, want: &Array) -> f64 {
-    let shape: Vec<usize> = ours.size().iter().map(|&d| d as usize).collect();
-    assert_eq!(shape, want.shape, "{name}: shape");
-    let got = values(ours);
-    let d = got.iter().zip(&want.data).fold(0.0f64, |m, (a, b)| {
-        if (a - b).is_nan() {
-            f64::INFINITY
-        } else {
-            m.max((a - b).abs())
-        }
-    });
-    eprintln!(
-        "parity {name}: max|diff| = {d:.3e} (max|ref| = {:.3e})",
-        max_abs(&want.data)
-    );
-    d
-}
-
-/// Asserts `max|diff| ≤ abs_tol`.
-pub fn assert_abs(name: &str, ours: &Tensor, want: &Array, abs_tol: f64) {
-    let d = max_diff(name, ours, want);
-    assert!(d <= abs_tol, "{name}: max|diff| {d:e} > {abs_tol:e}");
-}
-
-/// Asserts `max|diff| ≤ rel_tol · max|ref|` (README §9 for features, poses).
-pub fn assert_rel_to_max(name: &str, ours: &Tensor, want: &Array, rel_tol: f64) {
-    let d = max_diff(name, ours, want);
-    let tol = rel_tol * max_abs(&want.data);
-    assert!(d <= tol, "{name}: max|diff| {d:e} > {tol:e}");
-}
-
 /// The tensor kind of a parity run's precision.
 pub fn kind_of(precision: Precision) -> Kind {
     match precision {

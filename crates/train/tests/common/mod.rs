@@ -105,28 +105,3 @@ pub fn values(t: &Tensor) -> Vec<f64> {
     )
     .expect("values")
 }
-
-pub fn max_abs(v: &[f64]) -> f64 {
-    v.iter().fold(0.0, |m, x| m.max(x.abs()))
-}
-
-/// `|ours − ref|_∞` after checking shapes; prints the figure for the report.
-pub fn max_diff(name: &str, ours: &Tensor, want: &Array) -> f64 {
-    let shape: Vec<usize> = ours.size().iter().map(|&d| d as usize).collect();
-    assert_eq!(shape, want.shape, "{name}: shape");
-    let d = values(ours)
-        .iter()
-        .zip(&want.data)
-        .fold(0.0f64, |m, (a, b)| {
-            if (a - b).is_nan() {
-                f64::INFINITY
-            } else {
-                m.max((a - b).abs())
-            }
-        });
-    eprintln!(
-        "parity {name}: max|diff| = {d:.3e} (max|ref| = {:.3e})",
-        max_abs(&want.data)
-    );
-    d
-}
