@@ -320,6 +320,15 @@ impl F32Runs {
         )
     }
 
+    /// The shape a test recorded for `name` under `{name}.shape` (float32 run).
+    pub fn shape(&self, name: &str) -> Vec<usize> {
+        self.pair(&format!("{name}.shape"))
+            .0
+            .iter()
+            .map(|&d| d as usize)
+            .collect()
+    }
+
     /// [`check_f32_parity`] on the values named `name` in every run.
     pub fn check(&self, name: &str, distance: Distance, reference: &[f64]) -> Spread {
         let get = |run: &Values, what: &str| -> Vec<f64> {

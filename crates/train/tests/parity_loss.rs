@@ -201,13 +201,7 @@ fn stage1_losses_warps_and_gradients_match_the_official_trainer() {
     for key in GRADIENTS {
         let wkey = format!("grad.{key}");
         let w = &want[&wkey];
-        let shape: Vec<usize> = runs
-            .pair(&format!("{wkey}.shape"))
-            .0
-            .iter()
-            .map(|&d| d as usize)
-            .collect();
-        assert_eq!(shape, w.shape, "{wkey}: shape");
+        assert_eq!(runs.shape(&wkey), w.shape, "{wkey}: shape");
         runs.check(&wkey, Distance::L2Rel, &w.data);
     }
 }

@@ -175,13 +175,7 @@ pub fn put(v: &mut Values, name: &str, t: &Tensor) {
 
 /// Checks the shape recorded by [`put`], then the values against `want` ([`F32Runs::check`]).
 pub fn check_array(runs: &F32Runs, name: &str, distance: Distance, want: &Array) -> Spread {
-    let shape: Vec<usize> = runs
-        .pair(&format!("{name}.shape"))
-        .0
-        .iter()
-        .map(|&d| d as usize)
-        .collect();
-    assert_eq!(shape, want.shape, "{name}: shape");
+    assert_eq!(runs.shape(name), want.shape, "{name}: shape");
     runs.check(name, distance, &want.data)
 }
 
