@@ -12,7 +12,8 @@ mod common;
 use common::{frame, BenchFrame};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use fd_gdc::{
-    correct, correct_batch, correct_stream, BatchOptions, GdcFrame, GdcInput, GdcParams, GdcTimings,
+    correct, correct_batch, correct_stream, BatchOptions, GdcFrame, GdcInput, GdcParams, GdcSolver,
+    GdcTimings,
 };
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
@@ -63,11 +64,12 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
     };
     let o = &runs[0].0;
     eprintln!(
-        "[gdc {} {}, single frame, {threads} thread(s)] N_free {} N_anchor {} lidar px {} | CG {} iters \
+        "[gdc {} {}, {} solver, single frame, {threads} thread(s)] N_free {} N_anchor {} lidar px {} | CG {} iters \
          (rel {:.2e}) | {:.1} ms/frame = {:.1} FPS (median) | median wall ms: masks {:.2} knn {:.2} \
          weights {:.2} assemble {:.2} cg {:.2} total {:.2}{cpu} | load {}",
         f.label,
         f.source,
+        params.solver.name(),
         o.masks.free_count(),
         o.masks.anchor_count(),
         f.lidar.count_valid(),
@@ -82,6 +84,37 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
         stage(|t| t.cg),
         stage(|t| t.total),
         load_average(),
+    );
+}
+
+/// How far the fast solver's output is from the reference solver's on this frame.
+fn print_solver_difference(f: &BenchFrame, params: &GdcParams) {
+    let run = |solver| {
+        let p = GdcParams {
+            solver,
+            ..params.clone()
+        };
+        correct(&f.pred, &f.lidar, &f.calib, &p).expect("gdc")
+    };
+    let (fast, reference) = (run(GdcSolver::Fast), run(GdcSolver::Reference));
+    let free = fast.masks.free_pixels();
+    let diffs: Vec<f64> = free
+        .iter()
+        .map(|&px| {
+            let px = px as usize;
+            f64::from((fast.depth_m.as_slice()[px] - reference.depth_m.as_slice()[px]).abs())
+        })
+        .collect();
+    let max = diffs.iter().fold(0.0f64, |m, &d| m.max(d));
+    let mean = diffs.iter().sum::<f64>() / diffs.len().max(1) as f64;
+    eprintln!(
+        "[gdc {} fast vs reference solver] CG iters {} vs {} | over {} corrected pixels: max |Δ| {:.2e} m, mean |Δ| {:.2e} m",
+        f.label,
+        fast.cg.iterations,
+        reference.cg.iterations,
+        diffs.len(),
+        max,
+        mean
     );
 }
 
@@ -164,8 +197,15 @@ fn bench_gdc(c: &mut Criterion) {
     let params = GdcParams::fusiondepth_beams();
     let frames: Vec<BenchFrame> = RESOLUTIONS.iter().map(|&(h, w)| frame(h, w)).collect();
     for f in &frames {
-        print_stages(f, &params, 1);
-        print_stages(f, &params, rayon::current_num_threads());
+        for solver in GdcSolver::ALL {
+            let p = GdcParams {
+                solver,
+                ..params.clone()
+            };
+            print_stages(f, &p, 1);
+            print_stages(f, &p, rayon::current_num_threads());
+        }
+        print_solver_difference(f, &params);
         print_batch(f, &params, 8, 2);
         print_par_batch(f, &params, 8);
     }

@@ -11,7 +11,30 @@
 //! 4. Stop after `max_iters` iterations (SciPy default 10·N_free) without convergence.
 
 use crate::linalg::{chunk_count, difference, dot, update_direction, update_solution};
-use crate::system::{NormalEquations, Workspace};
+
+/// The operator CG needs: AᵀA applied to a direction, and Aᵀb. Both solvers share the loop and
+/// its stopping rule; they differ only in how the product is computed.
+pub(crate) trait NormalOperator {
+    /// Scratch space of one application, allocated once per solve.
+    type Workspace;
+    /// Number of unknowns (free points).
+    fn n_free(&self) -> usize;
+    /// Number of rows of A (free points and anchors).
+    fn n_points(&self) -> usize;
+    /// Aᵀb.
+    fn rhs(&self) -> &[f64];
+    /// A fresh workspace.
+    fn workspace(&self) -> Self::Workspace;
+    /// `q = AᵀA·p`, returning p·q. `p` has one entry per point and is zero at the anchors; `q`
+    /// has `n_free`; `partials` one entry per chunk of `q`.
+    fn apply_normal_dot(
+        &self,
+        p: &[f64],
+        ws: &mut Self::Workspace,
+        q: &mut [f64],
+        partials: &mut [f64],
+    ) -> f64;
+}
 
 /// How the CG solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -42,8 +65,8 @@ impl CgReport {
 }
 
 /// Solves in place from `x` (the initial guess of the free depths on entry).
-pub(crate) fn solve(
-    sys: &NormalEquations<'_>,
+pub(crate) fn solve<Op: NormalOperator>(
+    sys: &Op,
     x_free: &mut [f64],
     recon_tol: f64,
     max_iters: usize,
@@ -59,7 +82,7 @@ pub(crate) fn solve(
     let mut q = vec![0.0; n];
     let mut ws = sys.workspace();
 
-    let rhs = &sys.rhs;
+    let rhs = sys.rhs();
     let rhs_norm = dot(rhs, rhs, &mut partials).sqrt();
     let mut report = CgReport {
         rhs_norm,
@@ -72,7 +95,7 @@ pub(crate) fn solve(
     };
 
     let true_residual =
-        |x: &[f64], r: &mut [f64], ws: &mut Workspace, q: &mut [f64], parts: &mut [f64]| {
+        |x: &[f64], r: &mut [f64], ws: &mut Op::Workspace, q: &mut [f64], parts: &mut [f64]| {
             sys.apply_normal_dot(x, ws, q, parts);
             difference(rhs, q, r, parts)
         };
@@ -123,8 +146,9 @@ pub(crate) fn solve(
 mod tests {
     use super::*;
 
+    use crate::system::NormalEquations;
     use crate::weights::closed_form_weights;
-    use crate::DegeneratePolicy;
+    use crate::{DegeneratePolicy, GdcSolver};
 
     /// A chain of 6 points: free 0..4 at positions 0..4 with predicted depths on the ramp
     /// 12, 14, 16, 18; anchors 4 (position −1, depth 10) and 5 (position 4, depth 20). Free points
@@ -143,7 +167,7 @@ mod tests {
     #[test]
     fn converges_to_the_interpolant_on_a_chain() {
         let weights = chain_weights();
-        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS, GdcSolver::Reference);
         let mut x = vec![0.0; 4];
         let report = solve(&sys, &mut x, 1e-12, 100);
         assert!(report.converged && !report.breakdown, "{report:?}");
@@ -157,7 +181,7 @@ mod tests {
     #[test]
     fn zero_tolerance_runs_exactly_the_cap() {
         let weights = chain_weights();
-        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS, GdcSolver::Reference);
         let mut x = vec![0.0; 4];
         let report = solve(&sys, &mut x, 0.0, 2);
         assert_eq!(report.iterations, 2);
@@ -167,7 +191,7 @@ mod tests {
     #[test]
     fn starts_at_the_solution_means_no_iterations() {
         let weights = chain_weights();
-        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS);
+        let sys = NormalEquations::new(4, &NEIGHBORS, &weights, 2, &ANCHORS, GdcSolver::Reference);
         let mut x = DEPTHS[..4].to_vec();
         let report = solve(&sys, &mut x, 5e-4, 100);
         assert_eq!(report.iterations, 0);

@@ -301,6 +301,7 @@ fn run(
             &graph.weights,
             graph.k,
             &anchor_depths,
+            params.solver,
         );
         timings.assemble = t.elapsed();
 
@@ -315,6 +316,7 @@ fn run(
             nnz = sys.nnz(),
             iterations = report.iterations,
             converged = report.converged,
+            solver = params.solver.name(),
             "GDC solve"
         );
     }

@@ -14,8 +14,9 @@
 //! 4. Minimise ‖(I − W)·[x; g]‖² over the free depths x with the anchors clamped to the LiDAR g,
 //!    by CG on the normal equations from x = prediction with SciPy's legacy stopping rule
 //!    (early stopping is part of the method: solving to convergence is worse). AᵀA is applied
-//!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations (an
-//!    AVX2 version of the sweep where the CPU has it, same bits).
+//!    implicitly, A·p and Aᵀ(A·p) in one sweep, with no allocation inside the iterations.
+//!    [`GdcSolver::Fast`] (the default) runs an unrolled sweep, [`GdcSolver::Reference`] the
+//!    plain loop the parity tests were first written against; the two give the same bits.
 //! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
 //!
 //! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`]
@@ -53,4 +54,4 @@ pub use correct::{
 };
 pub use error::GdcError;
 pub use masks::GdcMasks;
-pub use params::{DegeneratePolicy, GdcParams, RegionFilter};
+pub use params::{DegeneratePolicy, GdcParams, GdcSolver, RegionFilter};

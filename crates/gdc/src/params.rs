@@ -55,6 +55,38 @@ pub enum DegeneratePolicy {
     Fail,
 }
 
+/// How the CG iterations apply the normal equations. Both run the same CG with the same
+/// stopping rule from the same start on the same system; they differ in arithmetic order and
+/// storage, so their iterates agree to rounding (amplified by CG over ~100 iterations: a few
+/// millimetres at most on real frames, well inside the differences between two runs of the
+/// official code with different BLAS thread counts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GdcSolver {
+    /// Gather-only passes over f32-stored weights with f64 arithmetic (`fast.rs`): the default.
+    #[default]
+    Fast,
+    /// The operator the parity tests were written against, f64 weights, one scatter sweep.
+    Reference,
+}
+
+impl GdcSolver {
+    /// Every solver, in the order of [`GdcSolver::name`]'s documentation.
+    pub const ALL: [Self; 2] = [Self::Fast, Self::Reference];
+
+    /// The name used in flags and config files: `fast` or `reference`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Fast => "fast",
+            Self::Reference => "reference",
+        }
+    }
+
+    /// Parses [`GdcSolver::name`].
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
 /// Parameters of [`crate::correct`]. Use a preset and adjust fields as needed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GdcParams {
@@ -81,6 +113,8 @@ pub struct GdcParams {
     pub subsample: bool,
     /// Behaviour on equal neighbour depths.
     pub degenerate: DegeneratePolicy,
+    /// How CG applies the normal equations.
+    pub solver: GdcSolver,
 }
 
 impl Default for GdcParams {
@@ -103,6 +137,7 @@ impl GdcParams {
             anchor_max_diff_m: 2.0,
             subsample: false,
             degenerate: DegeneratePolicy::UniformWeights,
+            solver: GdcSolver::Fast,
         }
     }
 

@@ -13,7 +13,9 @@
 //! The reference writes A = [I − W_PL,PL; W_L,PL], b = [W_PL,L·g; g − W_L,L·g]: our anchor rows
 //! are the negation of its rows, which leaves AᵀA and Aᵀb exactly unchanged.
 
+use crate::cg::NormalOperator;
 use crate::linalg::{dot_seq, CHUNK};
+use crate::GdcSolver;
 use rayon::prelude::*;
 use std::ops::Range;
 
@@ -51,6 +53,8 @@ pub(crate) struct NormalEquations<'a> {
     neighbors: &'a [u32],
     /// N × k weights in the same layout.
     weights: &'a [f64],
+    /// Which row kernel applies the operator.
+    solver: GdcSolver,
     /// Aᵀb.
     pub(crate) rhs: Vec<f64>,
 }
@@ -63,6 +67,7 @@ impl<'a> NormalEquations<'a> {
         weights: &'a [f64],
         k: usize,
         anchor_depths: &[f64],
+        solver: GdcSolver,
     ) -> Self {
         let n_points = n_free + anchor_depths.len();
         debug_assert_eq!(neighbors.len(), n_points * k);
@@ -113,18 +118,9 @@ impl<'a> NormalEquations<'a> {
             k,
             neighbors,
             weights,
+            solver,
             rhs: atb,
         }
-    }
-
-    /// Number of unknowns.
-    pub(crate) fn n_free(&self) -> usize {
-        self.n_free
-    }
-
-    /// Number of rows of A (free points and anchors).
-    pub(crate) fn n_points(&self) -> usize {
-        self.neighbors.len() / self.k
     }
 
     /// Stored non-zeros of M (k per point).
@@ -132,82 +128,15 @@ impl<'a> NormalEquations<'a> {
         self.neighbors.len()
     }
 
-    /// Scratch space for [`NormalEquations::apply_normal_dot`].
-    pub(crate) fn workspace(&self) -> Workspace {
-        Workspace {
-            t: vec![0.0; self.n_points()],
-            scatter: std::array::from_fn(|_| vec![0.0; self.n_points()]),
-        }
-    }
-
     /// Rows `rows`: writes (A·p) into `t` (indexed from `rows.start`) and adds their Aᵀ
     /// contributions (without the identity) into `scatter`.
     fn rows_pass(&self, rows: Range<usize>, p: &[f64], t: &mut [f64], scatter: &mut [f64]) {
-        // The common k gets a fully unrolled body.
-        match self.k {
-            #[cfg(target_arch = "x86_64")]
-            10 if std::is_x86_feature_detected!("avx2") => {
-                assert!(p.len() >= self.n_points() && scatter.len() >= self.n_points());
-                // SAFETY: the CPU has AVX2; indices are below n_points (checked in `new`,
-                // and below 2³¹ by the size limit of `validate`), and p and scatter hold
-                // n_points entries (asserted above).
-                unsafe { self.rows_pass_avx2(rows, p, t, scatter) }
-            }
-            10 => self.rows_pass_k::<10>(rows, p, t, scatter),
-            k => self.rows_pass_dyn(k, rows, p, t, scatter),
-        }
-    }
-
-    /// [`Self::rows_pass_k`] for k = 10 with 4-wide gathers and products. The sums keep the
-    /// order of [`sum_over`] (lane l accumulates terms l, l + 4, l + 8), so results are the
-    /// same bit for bit.
-    ///
-    /// # Safety
-    /// The CPU must support AVX2; every neighbour index must be below 2³¹ and below the
-    /// lengths of `p` and `scatter`.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn rows_pass_avx2(
-        &self,
-        rows: Range<usize>,
-        p: &[f64],
-        t: &mut [f64],
-        scatter: &mut [f64],
-    ) {
-        use std::arch::x86_64::*;
-        const K: usize = 10;
-        let n_free = self.n_free;
-        let neighbors = &self.neighbors[rows.start * K..rows.end * K];
-        let weights = &self.weights[rows.start * K..rows.end * K];
-        let (pp, sp) = (p.as_ptr(), scatter.as_mut_ptr());
-        for (((i, ti), nb), w) in rows
-            .zip(t.iter_mut())
-            .zip(neighbors.chunks_exact(K))
-            .zip(weights.chunks_exact(K))
-        {
-            let idx_lo = _mm_loadu_si128(nb.as_ptr().cast());
-            let idx_hi = _mm_loadu_si128(nb.as_ptr().add(4).cast());
-            let w_lo = _mm256_loadu_pd(w.as_ptr());
-            let w_hi = _mm256_loadu_pd(w.as_ptr().add(4));
-            let t_lo = _mm256_mul_pd(w_lo, _mm256_i32gather_pd::<8>(pp, idx_lo));
-            let t_hi = _mm256_mul_pd(w_hi, _mm256_i32gather_pd::<8>(pp, idx_hi));
-            let t8 = w[8] * *pp.add(nb[8] as usize);
-            let t9 = w[9] * *pp.add(nb[9] as usize);
-            let lanes = _mm256_add_pd(_mm256_add_pd(t_lo, t_hi), _mm256_set_pd(0.0, 0.0, t9, t8));
-            let mut acc = [0.0f64; 4];
-            _mm256_storeu_pd(acc.as_mut_ptr(), lanes);
-            let acc = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-            let value = if i < n_free { p[i] - acc } else { -acc };
-            *ti = value;
-            let v = _mm256_set1_pd(value);
-            let mut wv = [0.0f64; 8];
-            _mm256_storeu_pd(wv.as_mut_ptr(), _mm256_mul_pd(w_lo, v));
-            _mm256_storeu_pd(wv.as_mut_ptr().add(4), _mm256_mul_pd(w_hi, v));
-            for (&j, &c) in nb[..8].iter().zip(&wv) {
-                *sp.add(j as usize) += c;
-            }
-            *sp.add(nb[8] as usize) += w[8] * value;
-            *sp.add(nb[9] as usize) += w[9] * value;
+        match (self.solver, self.k) {
+            // Measured on a 375×1242 frame (AMD EPYC with AVX-512, best of 6 runs): this
+            // unrolled body without bounds checks takes 0.65 ms an iteration, the AVX2 version
+            // with gathers it replaced 0.74 ms, and the plain loop 1.05 ms.
+            (GdcSolver::Fast, 10) => self.rows_pass_k::<10>(rows, p, t, scatter),
+            (_, k) => self.rows_pass_dyn(k, rows, p, t, scatter),
         }
     }
 
@@ -270,10 +199,31 @@ impl<'a> NormalEquations<'a> {
             }
         }
     }
+}
 
-    /// `q = AᵀA·p`, returning p·q. `p` has one entry per point and is zero at the anchors; `q`
-    /// has `n_free`; `partials` one entry per [`CHUNK`] of `q`.
-    pub(crate) fn apply_normal_dot(
+impl NormalOperator for NormalEquations<'_> {
+    type Workspace = Workspace;
+
+    fn n_free(&self) -> usize {
+        self.n_free
+    }
+
+    fn n_points(&self) -> usize {
+        self.neighbors.len() / self.k
+    }
+
+    fn rhs(&self) -> &[f64] {
+        &self.rhs
+    }
+
+    fn workspace(&self) -> Workspace {
+        Workspace {
+            t: vec![0.0; self.n_points()],
+            scatter: std::array::from_fn(|_| vec![0.0; self.n_points()]),
+        }
+    }
+
+    fn apply_normal_dot(
         &self,
         p: &[f64],
         ws: &mut Workspace,
@@ -353,7 +303,16 @@ mod tests {
         let (n, n_free) = (500, 450);
         let (neighbors, weights, p) = random_system(n, n_free);
         let anchors = vec![0.0; n - n_free];
-        let sys = NormalEquations::new(n_free, &neighbors, &weights, 10, &anchors);
+        let fast =
+            NormalEquations::new(n_free, &neighbors, &weights, 10, &anchors, GdcSolver::Fast);
+        let reference = NormalEquations::new(
+            n_free,
+            &neighbors,
+            &weights,
+            10,
+            &anchors,
+            GdcSolver::Reference,
+        );
         let run = |pass: &dyn Fn(&mut [f64], &mut [f64])| {
             let (mut t, mut scatter) = (vec![0.0; n], vec![0.0; n]);
             pass(&mut t, &mut scatter);
@@ -362,16 +321,16 @@ mod tests {
         let bits = |v: &(Vec<f64>, Vec<f64>)| -> Vec<u64> {
             v.0.iter().chain(&v.1).map(|x| x.to_bits()).collect()
         };
-        let unrolled = run(&|t, s| sys.rows_pass_k::<10>(0..n, &p, t, s));
-        let generic = run(&|t, s| sys.rows_pass_dyn(10, 0..n, &p, t, s));
+        let unrolled = run(&|t, s| fast.rows_pass_k::<10>(0..n, &p, t, s));
+        let generic = run(&|t, s| fast.rows_pass_dyn(10, 0..n, &p, t, s));
         assert_eq!(bits(&unrolled), bits(&generic));
-        let dispatched = run(&|t, s| sys.rows_pass(0..n, &p, t, s));
-        assert_eq!(bits(&unrolled), bits(&dispatched));
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 is present; indices are below n = p.len() = scatter.len().
-            let simd = run(&|t, s| unsafe { sys.rows_pass_avx2(0..n, &p, t, s) });
-            assert_eq!(bits(&unrolled), bits(&simd));
-        }
+        assert_eq!(
+            bits(&unrolled),
+            bits(&run(&|t, s| fast.rows_pass(0..n, &p, t, s)))
+        );
+        assert_eq!(
+            bits(&unrolled),
+            bits(&run(&|t, s| reference.rows_pass(0..n, &p, t, s)))
+        );
     }
 }

@@ -1,7 +1,9 @@
 //! Parity with the Pseudo-LiDAR++ `GDC()` outputs in `shared/fixtures/gdc/` (README there: the
 //! inputs, the parameter sets, and the suggested tolerances used below).
 
-use fd_gdc::{build_graph, correct, correct_subsampled, GdcCalib, GdcOutput, GdcParams, GdcStatus};
+use fd_gdc::{
+    build_graph, correct, correct_subsampled, GdcCalib, GdcOutput, GdcParams, GdcSolver, GdcStatus,
+};
 use fd_geom::{DepthMap, ImageSize};
 use fd_testutil::{fixture_dir, read_npy};
 use std::path::{Path, PathBuf};
@@ -192,10 +194,10 @@ fn neighbour_sets_and_weights_match() {
 fn thirty_iterations_match_tightly() {
     let Some(frames) = frames() else { return };
     let f = &frames[0];
-    let params = GdcParams {
+    let params = reference(GdcParams {
         max_iters: Some(30),
         ..GdcParams::fusiondepth_beams()
-    };
+    });
     let out = correct(&f.pred, &f.lidar, &f.calib, &params).unwrap();
     let d = diff(
         &out.depth_m,
@@ -207,6 +209,116 @@ fn thirty_iterations_match_tightly() {
     assert!(d.max <= 1e-4, "max |diff| {} m", d.max);
 }
 
+/// `params` with the reference solver, which these parity tests were written against.
+fn reference(params: GdcParams) -> GdcParams {
+    GdcParams {
+        solver: GdcSolver::Reference,
+        ..params
+    }
+}
+
+/// Max and mean |ours − official| over the pixels GDC corrected (the free pixels).
+fn corrected_diff(out: &GdcOutput, official: &[f64]) -> (f64, f64) {
+    let free = out.masks.free_pixels();
+    let diffs: Vec<f64> = free
+        .iter()
+        .map(|&px| (f64::from(out.depth_m.as_slice()[px as usize]) - official[px as usize]).abs())
+        .collect();
+    let max = diffs.iter().fold(0.0f64, |m, &d| m.max(d));
+    (max, diffs.iter().sum::<f64>() / diffs.len().max(1) as f64)
+}
+
+/// Issue 11's meaning of "the same result" (max |Δ| ≤ 0.15 m and mean |Δ| ≤ 2 mm over the
+/// corrected pixels against the official outputs, both parameter sets, both resolutions), for
+/// every solver; the fast solver must moreover give the reference solver's bits.
+///
+/// Where our CG stops one iteration from the official run (FusionDepth settings: 71 against 70
+/// at 192x640, 121 against 122 at 352x1216; the README's counts), one iteration moves the
+/// corrected pixels by 2.5–4 mm on average, so the 2 mm bound is checked at the official
+/// iteration count and the stopped output is held to max 0.15 m and mean 5 mm. The ±1 is the
+/// official code's own: unmodified Pseudo-LiDAR++ (SciPy 1.11.4, numpy 1.26, one BLAS thread)
+/// run on the machine these tests were written on also stops at 71 and 121 and is 3.97 mm and
+/// 2.55 mm (mean over corrected pixels) from these fixtures, made on another machine, while
+/// ours is 0.23 mm and 0.003 mm from that run.
+#[test]
+fn every_solver_gives_the_official_result() {
+    let Some(frames) = frames() else { return };
+    for (f, fusiondepth_iters) in frames.iter().zip(OFFICIAL_ITERS) {
+        let mask = f.bool_npy("subsample_mask_plpp_batch");
+        let runs = [
+            ("fusiondepth", GdcParams::fusiondepth_beams(), None),
+            ("plpp_batch", GdcParams::plpp_batch(), Some(&mask[..])),
+        ];
+        for (name, params, subsample) in runs {
+            let official = f.npy(&format!("gdc_out_{name}"));
+            let run = |params: &GdcParams| {
+                match subsample {
+                    None => correct(&f.pred, &f.lidar, &f.calib, params),
+                    Some(m) => correct_subsampled(&f.pred, &f.lidar, &f.calib, params, m),
+                }
+                .expect("gdc")
+            };
+            let outputs = GdcSolver::ALL.map(|solver| {
+                let out = run(&GdcParams {
+                    solver,
+                    ..params.clone()
+                });
+                let (max, mean) = corrected_diff(&out, &official);
+                eprintln!(
+                    "{} {name} {} solver: {} iterations, over {} corrected pixels max |Δ| {max:.3e} m, \
+                     mean |Δ| {mean:.3e} m",
+                    f.res,
+                    solver.name(),
+                    out.cg.iterations,
+                    out.masks.free_count()
+                );
+                (solver, out, max, mean)
+            });
+            let bits = |o: &GdcOutput| -> Vec<u32> {
+                o.depth_m.as_slice().iter().map(|v| v.to_bits()).collect()
+            };
+            assert!(
+                bits(&outputs[0].1) == bits(&outputs[1].1),
+                "{} {name}: the fast and reference solvers differ",
+                f.res
+            );
+            let official_iters = if name == "fusiondepth" {
+                fusiondepth_iters
+            } else {
+                outputs[0].1.cg.iterations
+            };
+            for (solver, out, max, mean) in &outputs {
+                let solver = solver.name();
+                assert!(*max <= 0.15, "{} {name} {solver}: max |Δ| {max}", f.res);
+                if out.cg.iterations == official_iters {
+                    assert!(*mean <= 2e-3, "{} {name} {solver}: mean |Δ| {mean}", f.res);
+                    continue;
+                }
+                assert_eq!(
+                    out.cg.iterations.abs_diff(official_iters),
+                    1,
+                    "{} {name}",
+                    f.res
+                );
+                assert!(*mean <= 5e-3, "{} {name} {solver}: mean |Δ| {mean}", f.res);
+                let at_official = run(&GdcParams {
+                    max_iters: Some(official_iters),
+                    recon_tol: 0.0,
+                    solver: GdcSolver::from_name(solver).expect("a solver name"),
+                    ..params.clone()
+                });
+                let (max, mean) = corrected_diff(&at_official, &official);
+                eprintln!(
+                    "{} {name} {solver} solver at the official {official_iters} iterations: max \
+                     |Δ| {max:.3e} m, mean |Δ| {mean:.3e} m",
+                    f.res
+                );
+                assert!(max <= 0.15 && mean <= 2e-3, "{} {name} {solver}", f.res);
+            }
+        }
+    }
+}
+
 /// Iterations quoted in the fixture README for the official runs, and for `plpp_batch`.
 const OFFICIAL_ITERS: [usize; 2] = [70, 122];
 const PLPP_ITERS: [usize; 2] = [65, 96];
@@ -214,7 +326,7 @@ const PLPP_ITERS: [usize; 2] = [65, 96];
 #[test]
 fn official_stopping_rule_matches_within_blas_noise() {
     let Some(frames) = frames() else { return };
-    let params = GdcParams::fusiondepth_beams();
+    let params = reference(GdcParams::fusiondepth_beams());
     for (f, iters) in frames.iter().zip(OFFICIAL_ITERS) {
         let out = correct(&f.pred, &f.lidar, &f.calib, &params).unwrap();
         assert_eq!(out.status, GdcStatus::Corrected);
@@ -235,7 +347,7 @@ fn official_stopping_rule_matches_within_blas_noise() {
 #[test]
 fn plpp_batch_with_the_given_subsample_mask() {
     let Some(frames) = frames() else { return };
-    let params = GdcParams::plpp_batch();
+    let params = reference(GdcParams::plpp_batch());
     for (f, iters) in frames.iter().zip(PLPP_ITERS) {
         let mask = f.bool_npy("subsample_mask_plpp_batch");
         assert!(correct(&f.pred, &f.lidar, &f.calib, &params).is_err());

@@ -2,6 +2,9 @@
 //! KITTI-like scene of `shared/fixtures/gdc/README.md` §1 (same calibration, scene boxes,
 //! prediction recipe and 4-beam LiDAR recipe; our own RNG, and edge-clamped box blur).
 
+// Each bench uses part of this module.
+#![allow(dead_code)]
+
 use fd_gdc::GdcCalib;
 use fd_geom::{DepthMap, ImageSize};
 use rand::{Rng, SeedableRng};
@@ -79,7 +82,7 @@ pub fn frame(height: usize, width: usize) -> BenchFrame {
             };
         }
     }
-    let (pred, lidar) = synthesize(size, &p, &calib);
+    let (pred, lidar) = synthesize(size, &p, &calib, &BOXES, 0);
     BenchFrame {
         label,
         source: "synthetic",
@@ -113,10 +116,47 @@ fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
     [0, 1, 2].map(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
 }
 
+/// The scene of frame `index` of a drive: the car moves `DRIVE_STEP_M` forward per frame past
+/// static boxes; the other cars (the first three boxes) drive ahead at 70 % of its speed.
+fn drive_scene(index: usize) -> Vec<[f64; 6]> {
+    BOXES
+        .iter()
+        .enumerate()
+        .map(|(b, bx)| {
+            let shift = DRIVE_STEP_M * index as f64 * if b < 3 { 0.3 } else { 1.0 };
+            let mut moved = *bx;
+            moved[4] -= shift;
+            moved[5] -= shift;
+            moved
+        })
+        .collect()
+}
+
+/// Metres the camera moves between two frames of [`drive_frame`].
+const DRIVE_STEP_M: f64 = 1.1;
+
+/// Frame `index` of a synthetic drive at 375×1242 (KITTI size): the scene of [`frame`] moved
+/// as [`drive_scene`] says, with its own noise. Fills GDC's band as a street does: ~70 000 free
+/// pixels and ~800 anchors with FusionDepth's settings.
+pub fn drive_frame(index: usize) -> BenchFrame {
+    let (height, width) = (375, 1242);
+    let p = derived_p(height, width);
+    let calib = GdcCalib::from_p_rect(&p).expect("calibration");
+    let size = ImageSize::new(width, height);
+    let (pred, lidar) = synthesize(size, &p, &calib, &drive_scene(index), index as u64);
+    BenchFrame {
+        label: format!("{height}x{width} drive frame {index}"),
+        source: "synthetic",
+        pred,
+        lidar,
+        calib,
+    }
+}
+
 /// Nearest hit distance along `o + t·d`, t > 0, against the boxes and the ground plane.
-fn cast(o: [f64; 3], d: [f64; 3]) -> Option<f64> {
+fn cast(boxes: &[[f64; 6]], o: [f64; 3], d: [f64; 3]) -> Option<f64> {
     let mut best = f64::INFINITY;
-    for b in &BOXES {
+    for b in boxes {
         let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
         let mut hit = true;
         for axis in 0..3 {
@@ -176,9 +216,15 @@ fn box_blur(src: &[f64], w: usize, h: usize, radius: usize) -> Vec<f64> {
     out
 }
 
-fn synthesize(size: ImageSize, p: &[[f64; 4]; 3], calib: &GdcCalib) -> (DepthMap, DepthMap) {
+fn synthesize(
+    size: ImageSize,
+    p: &[[f64; 4]; 3],
+    calib: &GdcCalib,
+    boxes: &[[f64; 6]],
+    seed_offset: u64,
+) -> (DepthMap, DepthMap) {
     let (w, h) = (size.width, size.height);
-    let lidar = simulate_lidar(size, p);
+    let lidar = simulate_lidar(size, p, boxes, seed_offset);
 
     let mut inv = vec![0.0f64; w * h];
     for r in 0..h {
@@ -188,7 +234,7 @@ fn synthesize(size: ImageSize, p: &[[f64; 4]; 3], calib: &GdcCalib) -> (DepthMap
                 (r as f64 - calib.c_v) / calib.f_v,
                 1.0,
             ];
-            let z = cast([calib.b_x, calib.b_y, 0.0], d)
+            let z = cast(boxes, [calib.b_x, calib.b_y, 0.0], d)
                 .unwrap_or(100.0)
                 .min(100.0);
             inv[r * w + c] = 1.0 / z;
@@ -196,7 +242,7 @@ fn synthesize(size: ImageSize, p: &[[f64; 4]; 3], calib: &GdcCalib) -> (DepthMap
     }
     let radius = ((3.0 * w as f64 / 1242.0).round() as usize).max(1);
     let inv = box_blur(&box_blur(&inv, w, h, radius), w, h, radius);
-    let mut rng = ChaCha8Rng::seed_from_u64(7 + h as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(7 + h as u64 + 1000 * seed_offset);
     let tau = 2.0 * std::f64::consts::PI;
     let mut pred: Vec<f64> = (0..w * h)
         .map(|i| {
@@ -230,7 +276,12 @@ fn synthesize(size: ImageSize, p: &[[f64; 4]; 3], calib: &GdcCalib) -> (DepthMap
 }
 
 /// The 64-laser scan reduced to FusionDepth's grid rows 2/7/12/16 and projected, nearest wins.
-fn simulate_lidar(size: ImageSize, p: &[[f64; 4]; 3]) -> Vec<f32> {
+fn simulate_lidar(
+    size: ImageSize,
+    p: &[[f64; 4]; 3],
+    boxes: &[[f64; 6]],
+    seed_offset: u64,
+) -> Vec<f32> {
     let rect_from_velo = {
         let mut m = [[0.0; 3]; 3];
         for (r, row) in m.iter_mut().enumerate() {
@@ -241,7 +292,7 @@ fn simulate_lidar(size: ImageSize, p: &[[f64; 4]; 3]) -> Vec<f32> {
         m
     };
     let origin_rect = mat_vec(&R_RECT_00, T_VELO);
-    let mut rng = ChaCha8Rng::seed_from_u64(20240601);
+    let mut rng = ChaCha8Rng::seed_from_u64(20240601 + seed_offset);
     let mut scan = Vec::new();
     let elevations: Vec<f64> = (0..32)
         .map(|k| 2.0 - k as f64 / 3.0)
@@ -254,7 +305,7 @@ fn simulate_lidar(size: ImageSize, p: &[[f64; 4]; 3]) -> Vec<f32> {
             let e = e.to_radians();
             let d_velo = [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()];
             let d_rect = mat_vec(&rect_from_velo, d_velo);
-            if let Some(t) = cast(origin_rect, d_rect) {
+            if let Some(t) = cast(boxes, origin_rect, d_rect) {
                 let range = t + 0.02 * normal(&mut rng);
                 if t <= 120.0 {
                     scan.push(d_velo.map(|c| c * range));
