@@ -522,6 +522,33 @@ pub enum GdcPreset {
     Completion,
 }
 
+/// CG implementation of GDC (the same results).
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+pub enum GdcSolverArg {
+    /// The unrolled sweep (default).
+    Fast,
+    /// The plain loop the parity tests are named after.
+    Reference,
+}
+
+impl From<GdcSolverArg> for fd_gdc::GdcSolver {
+    fn from(s: GdcSolverArg) -> Self {
+        match s {
+            GdcSolverArg::Fast => Self::Fast,
+            GdcSolverArg::Reference => Self::Reference,
+        }
+    }
+}
+
+impl From<DepthKindArg> for fd_geom::projection::DepthKind {
+    fn from(d: DepthKindArg) -> Self {
+        match d {
+            DepthKindArg::CameraZ => Self::CameraZ,
+            DepthKindArg::VeloX => Self::VeloX,
+        }
+    }
+}
+
 /// `gdc` arguments.
 #[derive(Debug, Args)]
 pub struct GdcArgs {
@@ -561,6 +588,13 @@ pub struct GdcArgs {
     /// GDC parameters.
     #[arg(long, value_enum, default_value_t = GdcPreset::Beams)]
     pub params: GdcPreset,
+    /// How CG runs: `fast` (default) or `reference` (the plain loop; the same bits, slower).
+    #[arg(long, value_enum, default_value_t = GdcSolverArg::Fast)]
+    pub solver: GdcSolverArg,
+    /// Depth written into the LiDAR map given to GDC: camera z (geometrically right) or
+    /// velodyne x, which the official teacher (`inf_gdc.py`) uses: ≈ 0.28 m deeper on KITTI.
+    #[arg(long, value_enum, default_value_t = DepthKindArg::CameraZ)]
+    pub lidar_depth: DepthKindArg,
     /// Output folder: `<index:06>.npy` (metres) per frame.
     #[arg(long)]
     pub out: PathBuf,

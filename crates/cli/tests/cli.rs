@@ -685,13 +685,35 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
     assert_eq!(half.size().width, gt(&frames[1]).size().width / 2);
     assert!(out.join("000000.png").is_file());
 
+    // `--lidar-depth velo-x` gives GDC the official teacher's LiDAR map: velodyne x, which on
+    // KITTI's calibration lies ≈ 0.27 m beyond camera z (the velodyne sits behind the camera).
+    let out_velo = tmp.path().join("gdc_velo_x");
+    let mut velo_args = args.to_vec();
+    velo_args[8] = s(&out_velo);
+    velo_args.extend(["--lidar-depth", "velo-x"]);
+    ok(&velo_args);
+    let velo = fd_kitti::depth_io::read_depth(&out_velo.join("000000.npy")).unwrap();
+    let lidar_px: Vec<f32> = corrected
+        .as_slice()
+        .iter()
+        .zip(velo.as_slice())
+        .filter(|(c, v)| c != v)
+        .map(|(c, v)| v - c)
+        .collect();
+    assert!(lidar_px.len() > 100, "{} pixels differ", lidar_px.len());
+    let mut sorted = lidar_px.clone();
+    sorted.sort_by(f32::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!(
+        (0.1..0.5).contains(&median),
+        "velo x − camera z: median {median} m"
+    );
+
     // A second run skips every finished frame.
     let msg = ok(&args);
     assert!(
-        msg.contains(&format!(
-            "0 frames corrected, {} already done",
-            frames.len()
-        )),
+        msg.contains("0 frames corrected")
+            && msg.contains(&format!("{} already done", frames.len())),
         "{msg}"
     );
 
@@ -706,6 +728,19 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
     assert!(err.contains("000000.npy"), "{err}");
     assert!(out.join("000001.npy").is_file());
     assert!(!out.join("000000.npy").exists());
+    // The summary does not count the failed frame as corrected, and the error names it once.
+    let summary = String::from_utf8_lossy(&res.stdout);
+    assert!(
+        summary.contains(&format!("{} frames corrected", frames.len() - 1))
+            && summary.contains("1 failed"),
+        "{summary}"
+    );
+    let label = format!("{} {} ", f0.drive.folder(), f0.frame);
+    let first = err
+        .lines()
+        .find(|l| l.contains("first:"))
+        .expect("a final error line");
+    assert_eq!(first.matches(&label).count(), 1, "{first}");
 }
 
 #[test]

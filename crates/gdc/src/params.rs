@@ -55,17 +55,20 @@ pub enum DegeneratePolicy {
     Fail,
 }
 
-/// How the CG iterations apply the normal equations. Both run the same CG with the same
-/// stopping rule from the same start on the same system; they differ in arithmetic order and
-/// storage, so their iterates agree to rounding (amplified by CG over ~100 iterations: a few
-/// millimetres at most on real frames, well inside the differences between two runs of the
-/// official code with different BLAS thread counts).
+/// Which implementation of the CG sweep solves the normal equations. Both give the same bits
+/// (a test holds them to it on the parity fixtures); `Reference` is the plain loop, kept as the
+/// readable definition and as the path the parity tests name.
+///
+/// A faster-converging method (preconditioned CG, a better start, f32 storage) was measured and
+/// rejected: the method's result is an early-stopped CG iterate, and any such change moves it.
+/// Storing the weights in f32 alone moved the corrected pixels by 3.4–6.7 mm on average (up to
+/// 7 cm), more than the 2 mm the result may move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum GdcSolver {
-    /// Gather-only passes over f32-stored weights with f64 arithmetic (`fast.rs`): the default.
+    /// The unrolled sweep without bounds checks: the default.
     #[default]
     Fast,
-    /// The operator the parity tests were written against, f64 weights, one scatter sweep.
+    /// The plain sweep, one generic loop.
     Reference,
 }
 

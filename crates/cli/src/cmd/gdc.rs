@@ -13,12 +13,16 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// The GDC parameter set of a preset.
-fn params(preset: GdcPreset) -> fd_gdc::GdcParams {
-    match preset {
+/// The GDC parameters the arguments ask for.
+fn params(args: &GdcArgs) -> fd_gdc::GdcParams {
+    let preset = match args.params {
         GdcPreset::Beams => fd_gdc::GdcParams::fusiondepth_beams(),
         GdcPreset::Random => fd_gdc::GdcParams::fusiondepth_random(),
         GdcPreset::Completion => fd_gdc::GdcParams::completion(),
+    };
+    fd_gdc::GdcParams {
+        solver: args.solver.into(),
+        ..preset
     }
 }
 
@@ -45,8 +49,11 @@ pub fn run(args: GdcArgs) -> Result<()> {
             super::sparsify::preset_rows(args.beam_set),
         ))?)
     };
-    let params = params(args.params);
+    let params = params(&args);
+    let lidar_depth = args.lidar_depth.into();
     let skipped = AtomicUsize::new(0);
+    let corrected_frames = AtomicUsize::new(0);
+    let uncorrected = AtomicUsize::new(0);
     let iterations = AtomicUsize::new(0);
     let started = std::time::Instant::now();
     let result = for_each_parallel(&frames, "frames", super::frame_label, |i, frame| {
@@ -59,8 +66,15 @@ pub fn run(args: GdcArgs) -> Result<()> {
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
         let pred_m = to_depth(pred, args.pred_kind, args.pred_scale)
             .with_context(|| format!("prediction {}", pred_path.display()))?;
-        let corrected = correct_frame(&raw, frame, &pred_m, &args.lidar_folder, &sampler, &params)?;
-        iterations.fetch_add(corrected.cg.iterations, Ordering::Relaxed);
+        let corrected = correct_frame(
+            &raw,
+            frame,
+            &pred_m,
+            &args.lidar_folder,
+            &sampler,
+            &params,
+            lidar_depth,
+        )?;
         fd_kitti::depth_io::write_depth_npy(&out_npy, &corrected.depth_m)?;
         if args.png {
             fd_kitti::depth_io::write_depth_png(
@@ -68,15 +82,31 @@ pub fn run(args: GdcArgs) -> Result<()> {
                 &corrected.depth_m,
             )?;
         }
+        if corrected.status == fd_gdc::GdcStatus::Corrected {
+            corrected_frames.fetch_add(1, Ordering::Relaxed);
+            iterations.fetch_add(corrected.cg.iterations, Ordering::Relaxed);
+        } else {
+            tracing::warn!(
+                "{}: not corrected ({:?}); the prediction was written with the LiDAR pasted",
+                super::frame_label(frame),
+                corrected.status
+            );
+            uncorrected.fetch_add(1, Ordering::Relaxed);
+        }
         Ok(())
     });
-    let skipped = skipped.into_inner();
-    let done = frames.len() - skipped;
+    let (skipped, corrected, uncorrected) = (
+        skipped.into_inner(),
+        corrected_frames.into_inner(),
+        uncorrected.into_inner(),
+    );
+    let failed = frames.len() - skipped - corrected - uncorrected;
     println!(
-        "GDC: {done} frames corrected, {skipped} already done, into {} ({:.2} s; mean {:.1} CG iterations)",
+        "GDC: {corrected} frames corrected, {uncorrected} written uncorrected (nothing to solve), \
+         {failed} failed, {skipped} already done, into {} ({:.2} s; mean {:.1} CG iterations)",
         args.out.display(),
         started.elapsed().as_secs_f64(),
-        iterations.into_inner() as f64 / done.max(1) as f64
+        iterations.into_inner() as f64 / corrected.max(1) as f64
     );
     result
 }
@@ -96,7 +126,8 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
         tch::set_num_threads(args.threads as i32);
     }
     let cfg = fd_train::teacher::TeacherConfig {
-        gdc: params(args.params),
+        gdc: params(args),
+        lidar_depth: args.lidar_depth.into(),
         overwrite: args.overwrite,
         ..Default::default()
     };
@@ -172,6 +203,7 @@ pub(crate) fn correct_frame(
     lidar_folder: &str,
     sampler: &Option<BeamSampler>,
     params: &fd_gdc::GdcParams,
+    lidar_depth: DepthKind,
 ) -> Result<fd_gdc::GdcOutput> {
     let calib = raw.calibration(frame.drive.date())?;
     let cam = calib.camera(frame.camera)?;
@@ -184,7 +216,7 @@ pub(crate) fn correct_frame(
         cloud = s.sample(&cloud);
     }
     let opts = ProjectionOptions {
-        depth: DepthKind::CameraZ,
+        depth: lidar_depth,
         ..ProjectionOptions::default()
     };
     let lidar =
@@ -198,6 +230,6 @@ pub(crate) fn correct_frame(
         p[(1, c)] = p[(1, c)] * sy + (0.5 * sy - 0.5) * w;
     }
     let gdc_calib = fd_gdc::GdcCalib::from_matrix(&p)?;
-    fd_gdc::correct(pred_m, &lidar, &gdc_calib, params)
-        .with_context(|| format!("GDC on {}", super::frame_label(frame)))
+    // The caller names the frame.
+    fd_gdc::correct(pred_m, &lidar, &gdc_calib, params).context("GDC")
 }
