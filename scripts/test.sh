@@ -24,6 +24,15 @@ echo "== cargo fmt --check"
 cargo fmt --all --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+echo "== torch-free binary (cargo build -p fusiondepth --no-default-features)"
+# Built first and copied aside: the test step below rebuilds the default binary in place.
+cargo clippy -p fusiondepth --no-default-features --quiet -- -D warnings
+cargo build -p fusiondepth --no-default-features --quiet
+torch_deps="$(cargo tree -p fusiondepth --no-default-features | grep -c torch || true)"
+[ "$torch_deps" = 0 ] || { echo "the torch-free build depends on torch ($torch_deps lines)"; exit 1; }
+mkdir -p target/lite
+cp target/debug/fusiondepth target/lite/fusiondepth
+bash scripts/lite-smoke.sh target/lite/fusiondepth
 echo "== cargo test"
 # Every failing test binary is listed, not only the first.
 cargo test --workspace --no-fail-fast

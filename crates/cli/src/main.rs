@@ -14,6 +14,7 @@ fn main() {
     init_logging(cli.verbose);
     // libtorch's CUDA backend must be loaded before its first CUDA query (a seed, a device
     // count), or CUDA stays off for the process; `--device` values are checked later.
+    #[cfg(feature = "nn")]
     if asks_for_cuda(std::env::args()) {
         let _ = fd_nn::device::load_cuda_backend();
     }
@@ -23,6 +24,7 @@ fn main() {
     }
 }
 
+#[cfg(feature = "nn")]
 /// Whether the command line names a CUDA device (`--device cuda[:N]` or `--device=cuda...`).
 fn asks_for_cuda(args: impl Iterator<Item = String>) -> bool {
     let mut previous_was_flag = false;

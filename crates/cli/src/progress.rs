@@ -112,6 +112,7 @@ impl Progress {
         });
     }
 
+    #[cfg_attr(not(feature = "nn"), allow(dead_code))] // used by the network commands
     /// The total, if known.
     pub fn length(&self) -> Option<u64> {
         self.plain.lock().ok().map(|p| p.len)
@@ -127,6 +128,7 @@ impl Progress {
         }
     }
 
+    #[cfg_attr(not(feature = "nn"), allow(dead_code))] // used by the network commands
     /// Sets the message shown with the count (e.g. the loss).
     pub fn set_message(&self, msg: String) {
         if let Ok(mut p) = self.plain.lock() {
@@ -137,6 +139,7 @@ impl Progress {
         }
     }
 
+    #[cfg_attr(not(feature = "nn"), allow(dead_code))] // used by the network commands
     /// Prints a line above the bar, or as it is without one.
     pub fn println(&self, line: impl AsRef<str>) {
         match &self.bar {

@@ -118,13 +118,19 @@ pub(crate) fn prediction_at(
 pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(root) = &args.completion_root {
         return match (&args.model, &args.pred) {
+            #[cfg(feature = "nn")]
             (Some(_), _) => super::eval_model::run_completion(&args, root),
+            #[cfg(not(feature = "nn"))]
+            (Some(_), _) => Err(super::needs_networks("`eval --model`")),
             (None, Some(pred_dir)) => run_val_selection(&args, root, pred_dir),
             (None, None) => anyhow::bail!("--completion-root needs --pred DIR or --model CKPT"),
         };
     }
     if args.model.is_some() {
+        #[cfg(feature = "nn")]
         return super::eval_model::run(&args);
+        #[cfg(not(feature = "nn"))]
+        return Err(super::needs_networks("`eval --model`"));
     }
     let (Some(gt_dir), Some(pred_dir)) = (&args.gt, &args.pred) else {
         anyhow::bail!("give either --gt and --pred (files) or --model, --data and --split");

@@ -9,7 +9,6 @@ use anyhow::{Context, Result};
 use fd_geom::projection::{project_velodyne_scaled, DepthKind, ProjectionOptions};
 use fd_geom::sparsify::BeamSampler;
 use fd_kitti::FrameRef;
-use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -34,7 +33,10 @@ fn finished(path: &Path) -> bool {
 /// Runs the command.
 pub fn run(args: GdcArgs) -> Result<()> {
     if args.model.is_some() {
+        #[cfg(feature = "nn")]
         return run_teacher(&args);
+        #[cfg(not(feature = "nn"))]
+        return Err(super::needs_networks("`gdc --model`"));
     }
     let Some(pred_dir) = &args.pred else {
         anyhow::bail!("give --pred DIR (prediction files) or --model CKPT (stage-1 teacher)");
@@ -111,6 +113,7 @@ pub fn run(args: GdcArgs) -> Result<()> {
     result
 }
 
+#[cfg(feature = "nn")]
 /// `gdc --model`: the stage-2 teacher cache of a split (stage-1 depth → LiDAR median scale → GDC),
 /// resumable, each camera with its own projection.
 fn run_teacher(args: &GdcArgs) -> Result<()> {
@@ -138,6 +141,7 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
     let pb = crate::progress::bar(total as u64, "frames");
     let mut failures = Vec::new();
     let mut progress = |p: &fd_train::teacher::TeacherProgress| {
+        use std::ops::ControlFlow;
         if let fd_train::teacher::TeacherOutcome::Failed(e) = p.outcome {
             let msg = format!("{}: {e}", super::frame_label(p.frame));
             pb.println(format!("error: {msg}"));

@@ -1,17 +1,22 @@
 //! One module per subcommand; each is a few lines of glue around library calls.
 
 mod bench;
+#[cfg(feature = "nn")]
 mod demo;
 mod eval;
+#[cfg(feature = "nn")]
 mod eval_model;
 mod export_gt;
 mod gdc;
+#[cfg(feature = "nn")]
 mod infer;
 mod pdr;
 mod project;
+#[cfg(feature = "nn")]
 mod refine;
 mod sparsify;
 mod synth;
+#[cfg(feature = "nn")]
 mod train;
 
 use crate::args::{Command, DepthKindArg, PixelArg, SplitArgs};
@@ -31,13 +36,33 @@ pub fn run(command: Command) -> Result<()> {
         Command::ExportGt(a) => export_gt::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
-        Command::Train(a) => train::run(a),
         Command::Gdc(a) => gdc::run(a),
+        #[cfg(feature = "nn")]
+        Command::Train(a) => train::run(a),
+        #[cfg(feature = "nn")]
         Command::Refine(a) => refine::run(a),
+        #[cfg(feature = "nn")]
         Command::Infer(a) => infer::run(a),
+        #[cfg(feature = "nn")]
         Command::ExportDetection(a) => infer::run_detection(a),
+        #[cfg(feature = "nn")]
         Command::Demo(a) => demo::run(a),
+        #[cfg(not(feature = "nn"))]
+        Command::Train(_)
+        | Command::Refine(_)
+        | Command::Infer(_)
+        | Command::ExportDetection(_)
+        | Command::Demo(_) => Err(needs_networks("this subcommand")),
     }
+}
+
+/// The error of a subcommand (or option) that runs a network in a binary built without them.
+#[cfg(not(feature = "nn"))]
+pub(crate) fn needs_networks(what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{what} runs a network, and this fusiondepth was built without libtorch \
+         (`--no-default-features`); build it with the default `nn` feature"
+    )
 }
 
 /// A KITTI raw root and a split file, both checked to exist.
