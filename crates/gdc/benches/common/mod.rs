@@ -22,7 +22,13 @@ pub struct BenchFrame {
     pub lidar: DepthMap,
     /// Calibration.
     pub calib: GdcCalib,
+    /// The 60 other beams of the same scan (m, 0 = none), never given to GDC: ground truth
+    /// to score a correction on (synthetic frames only; empty for fixture frames).
+    pub held_out: Option<DepthMap>,
 }
+
+/// The grid rows of FusionDepth's 4 beams.
+const GIVEN_ROWS: [usize; 4] = [2, 7, 12, 16];
 
 /// KITTI 2011_09_26 `P_rect_02` at 1242×375.
 pub const P_RECT_02: [[f64; 4]; 3] = [
@@ -79,16 +85,18 @@ pub fn frame(height: usize, width: usize) -> BenchFrame {
                 pred: DepthMap::from_vec(size, pred).expect("pred"),
                 lidar: DepthMap::from_vec(size, lidar).expect("lidar"),
                 calib,
+                held_out: None,
             };
         }
     }
-    let (pred, lidar) = synthesize(size, &p, &calib, &BOXES, 0);
+    let (pred, lidar, held_out) = synthesize(size, &p, &calib, &BOXES, 0);
     BenchFrame {
         label,
         source: "synthetic",
         pred,
         lidar,
         calib,
+        held_out: Some(held_out),
     }
 }
 
@@ -143,13 +151,14 @@ pub fn drive_frame(index: usize) -> BenchFrame {
     let p = derived_p(height, width);
     let calib = GdcCalib::from_p_rect(&p).expect("calibration");
     let size = ImageSize::new(width, height);
-    let (pred, lidar) = synthesize(size, &p, &calib, &drive_scene(index), index as u64);
+    let (pred, lidar, held_out) = synthesize(size, &p, &calib, &drive_scene(index), index as u64);
     BenchFrame {
         label: format!("{height}x{width} drive frame {index}"),
         source: "synthetic",
         pred,
         lidar,
         calib,
+        held_out: Some(held_out),
     }
 }
 
@@ -222,9 +231,9 @@ fn synthesize(
     calib: &GdcCalib,
     boxes: &[[f64; 6]],
     seed_offset: u64,
-) -> (DepthMap, DepthMap) {
+) -> (DepthMap, DepthMap, DepthMap) {
     let (w, h) = (size.width, size.height);
-    let lidar = simulate_lidar(size, p, boxes, seed_offset);
+    let [lidar, held_out] = simulate_lidar(size, p, boxes, seed_offset);
 
     let mut inv = vec![0.0f64; w * h];
     for r in 0..h {
@@ -272,16 +281,18 @@ fn synthesize(
     (
         DepthMap::from_vec(size, pred.into_iter().map(|v| v as f32).collect()).expect("pred"),
         DepthMap::from_vec(size, lidar).expect("lidar"),
+        DepthMap::from_vec(size, held_out).expect("held-out LiDAR"),
     )
 }
 
-/// The 64-laser scan reduced to FusionDepth's grid rows 2/7/12/16 and projected, nearest wins.
+/// The 64-laser scan reduced to FusionDepth's grid rows 2/7/12/16 and projected, nearest wins;
+/// and the other rows projected the same way (where no given beam landed): the held-out truth.
 fn simulate_lidar(
     size: ImageSize,
     p: &[[f64; 4]; 3],
     boxes: &[[f64; 6]],
     seed_offset: u64,
-) -> Vec<f32> {
+) -> [Vec<f32>; 2] {
     let rect_from_velo = {
         let mut m = [[0.0; 3]; 3];
         for (r, row) in m.iter_mut().enumerate() {
@@ -335,25 +346,36 @@ fn simulate_lidar(
         grid[row * cols + col] = Some(*q);
     }
     let (w, h) = (size.width, size.height);
-    let mut lidar = vec![0.0f32; w * h];
-    for row in [2usize, 7, 12, 16] {
-        for q in grid[row * cols..(row + 1) * cols].iter().flatten() {
-            let cam = mat_vec(&R_VELO, *q);
-            let cam = [cam[0] + T_VELO[0], cam[1] + T_VELO[1], cam[2] + T_VELO[2]];
-            let rect = mat_vec(&R_RECT_00, cam);
-            let proj = [0, 1, 2]
-                .map(|i| p[i][0] * rect[0] + p[i][1] * rect[1] + p[i][2] * rect[2] + p[i][3]);
-            let (u, v) = (proj[0] / proj[2], proj[1] / proj[2]);
-            if !(q[0] > 2.0 && u >= 0.0 && u < (w - 1) as f64 && v >= 0.0 && v < (h - 1) as f64) {
-                continue;
-            }
-            let (uc, vr) = (u.round_ties_even() as usize, v.round_ties_even() as usize);
-            let slot = &mut lidar[vr * w + uc];
-            let z = rect[2] as f32;
-            if *slot == 0.0 || z < *slot {
-                *slot = z;
+    let project = |rows: &mut dyn Iterator<Item = usize>| {
+        let mut map = vec![0.0f32; w * h];
+        for row in rows {
+            for q in grid[row * cols..(row + 1) * cols].iter().flatten() {
+                let cam = mat_vec(&R_VELO, *q);
+                let cam = [cam[0] + T_VELO[0], cam[1] + T_VELO[1], cam[2] + T_VELO[2]];
+                let rect = mat_vec(&R_RECT_00, cam);
+                let proj = [0, 1, 2]
+                    .map(|i| p[i][0] * rect[0] + p[i][1] * rect[1] + p[i][2] * rect[2] + p[i][3]);
+                let (u, v) = (proj[0] / proj[2], proj[1] / proj[2]);
+                if !(q[0] > 2.0 && u >= 0.0 && u < (w - 1) as f64 && v >= 0.0 && v < (h - 1) as f64)
+                {
+                    continue;
+                }
+                let (uc, vr) = (u.round_ties_even() as usize, v.round_ties_even() as usize);
+                let slot = &mut map[vr * w + uc];
+                let z = rect[2] as f32;
+                if *slot == 0.0 || z < *slot {
+                    *slot = z;
+                }
             }
         }
+        map
+    };
+    let given = project(&mut GIVEN_ROWS.into_iter());
+    let mut held_out = project(&mut (0..rows).filter(|r| !GIVEN_ROWS.contains(r)));
+    for (h, &g) in held_out.iter_mut().zip(&given) {
+        if g > 0.0 {
+            *h = 0.0;
+        }
     }
-    lidar
+    [given, held_out]
 }

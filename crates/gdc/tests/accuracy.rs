@@ -1,0 +1,92 @@
+//! Accuracy on points GDC never saw: 8 frames of a synthetic drive at KITTI size (375×1242),
+//! 4 beams given to GDC, the scan's 60 other beams held out as ground truth. GDC must bring the
+//! prediction closer to the held-out points, and the fast solver must be no less accurate than
+//! the reference one (issue 11: within 0.5 %; it gives the same bits, so the same figures).
+
+#[path = "../benches/common/mod.rs"]
+mod common;
+
+use fd_gdc::{correct, GdcParams, GdcSolver};
+use fd_geom::DepthMap;
+
+/// AbsRel and RMSE (m) of `depth_m` against the held-out points within (1e-3, 80) m, over the
+/// pixels GDC may change (`band`), and the number of points.
+fn scores(depth_m: &DepthMap, truth: &DepthMap, band: &[bool]) -> (f64, f64, usize) {
+    let (mut abs_rel, mut sq, mut n) = (0.0, 0.0, 0usize);
+    for ((&d, &t), &in_band) in depth_m.as_slice().iter().zip(truth.as_slice()).zip(band) {
+        if in_band && t > 1e-3 && t < 80.0 {
+            let (d, t) = (f64::from(d), f64::from(t));
+            abs_rel += (d - t).abs() / t;
+            sq += (d - t).powi(2);
+            n += 1;
+        }
+    }
+    (abs_rel / n as f64, (sq / n as f64).sqrt(), n)
+}
+
+#[test]
+fn gdc_improves_held_out_accuracy_and_the_fast_solver_is_as_accurate() {
+    let params = GdcParams::fusiondepth_beams();
+    let mut totals = [[0.0f64; 2]; 3]; // prediction, fast, reference: [AbsRel, RMSE]
+    for index in 0..8 {
+        let f = common::drive_frame(index);
+        let truth = f
+            .held_out
+            .as_ref()
+            .expect("synthetic frames hold out beams");
+        let run = |solver| {
+            let p = GdcParams {
+                solver,
+                ..params.clone()
+            };
+            correct(&f.pred, &f.lidar, &f.calib, &p).expect("gdc")
+        };
+        let (fast, reference) = (run(GdcSolver::Fast), run(GdcSolver::Reference));
+        let band = &fast.masks.free;
+        let rows = [
+            scores(&f.pred, truth, band),
+            scores(&fast.depth_m, truth, band),
+            scores(&reference.depth_m, truth, band),
+        ];
+        eprintln!(
+            "[{}] {} held-out points in the band: AbsRel / RMSE prediction {:.4} / {:.3} m, \
+             fast {:.4} / {:.3} m, reference {:.4} / {:.3} m ({} and {} CG iterations)",
+            f.label,
+            rows[0].2,
+            rows[0].0,
+            rows[0].1,
+            rows[1].0,
+            rows[1].1,
+            rows[2].0,
+            rows[2].1,
+            fast.cg.iterations,
+            reference.cg.iterations
+        );
+        assert!(
+            rows[0].2 > 2000,
+            "{}: {} held-out points",
+            f.label,
+            rows[0].2
+        );
+        for (total, row) in totals.iter_mut().zip(&rows) {
+            total[0] += row.0;
+            total[1] += row.1;
+        }
+    }
+    let [pred, fast, reference] = totals.map(|t| t.map(|v| v / 8.0));
+    eprintln!(
+        "mean over 8 frames: AbsRel / RMSE prediction {:.4} / {:.3} m, fast {:.4} / {:.3} m, \
+         reference {:.4} / {:.3} m",
+        pred[0], pred[1], fast[0], fast[1], reference[0], reference[1]
+    );
+    assert!(
+        fast[0] < 0.9 * pred[0] && fast[1] < pred[1],
+        "GDC did not move the prediction towards the held-out points"
+    );
+    for metric in 0..2 {
+        assert!(
+            fast[metric] <= reference[metric] * 1.005,
+            "the fast solver is less accurate: {fast:?} against {reference:?}"
+        );
+    }
+}
