@@ -1,0 +1,67 @@
+//! The library crates' typed errors as Python exceptions, with the messages the CLI prints.
+//!
+//! Bad arrays, arguments and file contents are `ValueError`; a missing file is
+//! `FileNotFoundError` and any other I/O failure `OSError` (both with the path in the message);
+//! whatever is left (internal states a user cannot cause) is `RuntimeError`.
+
+use fd_gdc::GdcError;
+use fd_geom::GeomError;
+use fd_kitti::KittiError;
+use fd_metrics::MetricsError;
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::PyErr;
+
+/// A `ValueError` with `message`.
+pub(crate) fn value_error(message: impl Into<String>) -> PyErr {
+    PyValueError::new_err(message.into())
+}
+
+/// The exception for a KITTI reader or writer error.
+pub(crate) fn kitti(e: KittiError) -> PyErr {
+    let message = e.to_string();
+    match &e {
+        KittiError::Missing { .. } => PyFileNotFoundError::new_err(message),
+        KittiError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(message)
+        }
+        KittiError::Io { .. } | KittiError::Locked { .. } => PyOSError::new_err(message),
+        KittiError::Parse { .. }
+        | KittiError::MissingKey { .. }
+        | KittiError::CalibShape { .. }
+        | KittiError::Malformed { .. }
+        | KittiError::InSplit { .. } => PyValueError::new_err(message),
+        _ => PyRuntimeError::new_err(message),
+    }
+}
+
+/// The exception for a geometry error (always a bad argument or input).
+pub(crate) fn geom(e: GeomError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+/// The exception for a GDC error.
+pub(crate) fn gdc(e: GdcError) -> PyErr {
+    let message = e.to_string();
+    match &e {
+        GdcError::SizeMismatch { .. }
+        | GdcError::SubsampleMaskSize { .. }
+        | GdcError::NonFinite { .. }
+        | GdcError::InvalidCalibration(_)
+        | GdcError::InvalidParameter(_) => PyValueError::new_err(message),
+        _ => PyRuntimeError::new_err(message),
+    }
+}
+
+/// The exception for a metrics error.
+pub(crate) fn metrics(e: MetricsError) -> PyErr {
+    let message = e.to_string();
+    match &e {
+        MetricsError::EmptyMask { .. }
+        | MetricsError::SizeMismatch { .. }
+        | MetricsError::MissingLidar
+        | MetricsError::InvalidParameter(_)
+        | MetricsError::NanPrediction { .. }
+        | MetricsError::BadScaleRatio { .. } => PyValueError::new_err(message),
+        _ => PyRuntimeError::new_err(message),
+    }
+}
