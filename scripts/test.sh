@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command (README, .ci/run): installs what the build needs when it is absent
 # (libtorch from PyPI into a git-ignored venv, for the fd-nn crate), then runs the same checks as CI:
-# formatting, clippy with warnings as errors, and every test of the workspace (all failures listed).
+# formatting, clippy with warnings as errors, the Python package's tests, and every test of the
+# workspace (all failures listed).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -24,6 +25,8 @@ echo "== cargo fmt --check"
 cargo fmt --all --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+echo "== python package (pip install ./crates/python, pytest)"
+bash scripts/test-python.sh
 echo "== cargo test"
 # Every failing test binary is listed, not only the first.
 cargo test --workspace --no-fail-fast
