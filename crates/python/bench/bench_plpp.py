@@ -100,6 +100,8 @@ def main():
     if not plpp_dir:
         print("SKIPPED: set PLPP_DIR to a Pseudo-LiDAR++ checkout (with gdc/gdc.py) to run this benchmark")
         return 0
+    # Recorded before PL++'s gdc.py is loaded: it sets the BLAS thread variables on import.
+    blas_env = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OPENBLAS_CORETYPE", "RAYON_NUM_THREADS")}
     plpp_gdc, why = load_plpp(plpp_dir)
     if plpp_gdc is None:
         print(f"SKIPPED: {why}")
@@ -107,8 +109,7 @@ def main():
     from fusiondepth.compat.plpp import GDC as fd_gdc
 
     print(f"{HEIGHT}x{WIDTH}, {args.frames} frames, settings {SETTINGS}")
-    print(f"cores {os.cpu_count()}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, "
-          f"RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS')}")
+    print(f"cores {os.cpu_count()}, numpy {np.__version__}, environment {blas_env}")
     print(f"load average before: {os.getloadavg()}")
     times = {"plpp": [], "fusiondepth": []}
     for i in range(args.frames):
