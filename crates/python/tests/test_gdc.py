@@ -152,3 +152,30 @@ def test_gdc_without_anchors_returns_the_prediction():
     out, info = fd.gdc(pred, lidar, P, return_info=True)
     assert info["status"] == "no_anchors" and info["iterations"] == 0
     assert np.array_equal(out, pred)
+
+
+def test_gdc_releases_the_gil(gdc_fixtures):
+    import threading
+    import time
+
+    pred, lidar = inputs(gdc_fixtures, "352x1216")
+    P = gdc_fixtures.P("352x1216")
+    done = threading.Event()
+    elapsed = []
+
+    def work():
+        t0 = time.perf_counter()
+        fd.gdc(pred, lidar, P)
+        elapsed.append(time.perf_counter() - t0)
+        done.set()
+
+    worker = threading.Thread(target=work)
+    stamps = [time.perf_counter()]
+    worker.start()
+    while not done.is_set():
+        stamps.append(time.perf_counter())
+    worker.join()
+    # Python kept running beside the correction: no pause of the main thread came near the
+    # call's length, as one would if the GIL were held through it.
+    longest_pause = max(np.diff(stamps))
+    assert longest_pause < 0.5 * elapsed[0], (longest_pause, elapsed[0])
