@@ -1,5 +1,6 @@
-//! GDC speed at 192×640, 352×1216 (fixture inputs) and 375×1242 (re-created synthetic scene),
-//! FusionDepth teacher settings. Compare with `shared/fixtures/gdc/timings.jsonl`
+//! GDC speed at 192×640, 352×1216 (fixture inputs) and 375×1242 (re-created synthetic scene:
+//! ≈ 70 600 free pixels and ≈ 830 anchors, as on real KITTI frames), FusionDepth teacher
+//! settings, for each solver, and how far the solvers' outputs are apart (they should not be). Compare with `shared/fixtures/gdc/timings.jsonl`
 //! (Python reference: 0.12–0.26 s at 192×640, 0.54–1.04 s at 352×1216, 0.6–1.3 s at native).
 //!
 //! Besides criterion's timings this prints, per resolution: the point counts, CG iterations,

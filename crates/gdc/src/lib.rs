@@ -25,8 +25,10 @@
 //! checks. There is no global state; every reduction runs in fixed chunks, so results are
 //! bit-identical for any number of threads, frames in flight or CPU features.
 //!
-//! Speed (375×1242, FusionDepth settings, `benches/gdc.rs`): ≈ 190 ms of CPU per frame, about
-//! half neighbour search and half CG (≈ 104 iterations). One frame uses every rayon thread
+//! Speed (375×1242, FusionDepth settings, ≈ 70 600 free pixels and ≈ 820 anchors as on real
+//! frames; `benches/gdc.rs` for the stage split, `benches/plpp.rs` against Pseudo-LiDAR++ side by
+//! side): ≈ 170 ms per frame on one thread of a 2-core AMD EPYC VM and ≈ 120 ms on two, about half
+//! neighbour search and half CG (≈ 104–118 iterations). One frame uses every rayon thread
 //! (fine-grained: it needs idle cores to gain); for a data set, [`correct_stream`] keeps one
 //! frame in flight per core, each frame on its own thread.
 #![warn(missing_docs)]

@@ -2,7 +2,7 @@
 //! Pseudo-LiDAR++ drop-in (`fusiondepth.compat.plpp`).
 
 use crate::{arrays, errors};
-use fd_gdc::{GdcCalib, GdcFrame, GdcOutput, GdcParams, GdcStatus};
+use fd_gdc::{GdcCalib, GdcFrame, GdcOutput, GdcParams, GdcSolver, GdcStatus};
 use fd_geom::DepthMap;
 use numpy::ndarray::Array2;
 use numpy::IntoPyArray;
@@ -21,14 +21,15 @@ fn preset_params(preset: &str) -> PyResult<GdcParams> {
     }
 }
 
-/// `params` with the solver a `solver` argument names; `None` keeps fd-gdc's default.
+/// `params` with the solver a `solver` argument names; `None` keeps fd-gdc's default (`fast`).
 fn with_solver(params: GdcParams, solver: Option<&str>) -> PyResult<GdcParams> {
-    match solver {
-        // fd-gdc has one solver today, the reference CG of Pseudo-LiDAR++ (SciPy's stopping
-        // rule); a faster one will be chosen through a `GdcParams` field.
-        None | Some("reference") => Ok(params),
-        Some(other) => Err(errors::value_error(format!(
-            "solver must be \"reference\" (or None for fd-gdc's default), got {other:?}"
+    let Some(name) = solver else {
+        return Ok(params);
+    };
+    match GdcSolver::from_name(name) {
+        Some(solver) => Ok(GdcParams { solver, ..params }),
+        None => Err(errors::value_error(format!(
+            "solver must be \"fast\" or \"reference\" (or None for fd-gdc's default), got {name:?}"
         ))),
     }
 }

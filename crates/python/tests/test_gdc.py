@@ -107,13 +107,14 @@ def test_gdc_presets_and_solver(gdc_fixtures):
     P = gdc_fixtures.P("192x640")
     beams = fd.gdc(pred, lidar, P)
     assert np.array_equal(beams, fd.gdc(pred, lidar, P, solver="reference"))
+    assert np.array_equal(beams, fd.gdc(pred, lidar, P, solver="fast"))
     assert np.array_equal(beams, fd.gdc(pred, lidar, P, consider_range_deg=(-0.1, 4.0)))
     wider = fd.gdc(pred, lidar, P, preset="random")
     assert np.array_equal(wider, fd.gdc(pred, lidar, P, consider_range_deg=(-1.5, 9.0)))
     assert not np.array_equal(beams, wider)
     completion = fd.gdc(pred, lidar, P, preset="completion")
     assert np.array_equal(completion, fd.gdc(pred, lidar, P, consider_range_deg=(-3.0, 9.0)))
-    with pytest.raises(ValueError, match='solver must be "reference"'):
+    with pytest.raises(ValueError, match='solver must be "fast" or "reference"'):
         fd.gdc(pred, lidar, P, solver="magic")
     with pytest.raises(ValueError, match='preset must be "beams", "random" or "completion"'):
         fd.gdc(pred, lidar, P, preset="plpp")

@@ -124,7 +124,7 @@ def gdc(
     lidar_m: F32,
     P: F64,
     preset: Literal["beams", "random", "completion"] = "beams",
-    solver: Optional[Literal["reference"]] = None,
+    solver: Optional[Literal["fast", "reference"]] = None,
     *,
     k: Optional[int] = None,
     recon_tol: Optional[float] = None,
@@ -138,7 +138,7 @@ def gdc(
     lidar_m: F32,
     P: F64,
     preset: Literal["beams", "random", "completion"] = "beams",
-    solver: Optional[Literal["reference"]] = None,
+    solver: Optional[Literal["fast", "reference"]] = None,
     *,
     k: Optional[int] = None,
     recon_tol: Optional[float] = None,
@@ -149,9 +149,9 @@ def gdc(
     """Graph-based depth correction (Pseudo-LiDAR++) of a prediction with sparse LiDAR (<= 0 = no
     return), both float32 (H, W) metres; ``P`` is the (3, 4) rectified projection of that image
     (scaled or cropped like the maps). Presets: "beams" (FusionDepth, 4 beams), "random",
-    "completion"; keywords override single parameters. ``solver=None`` uses fd-gdc's default
-    solver, "reference" the CG that reproduces Pseudo-LiDAR++. With ``return_info`` also a dict
-    (status, iterations, converged, relative_residual, n_free, n_anchors, degenerate_rows,
+    "completion"; keywords override single parameters. ``solver=None`` uses fd-gdc's default,
+    "fast"; "reference" is the plain CG loop (the same bits, slower). With ``return_info`` also
+    a dict (status, iterations, converged, relative_residual, n_free, n_anchors, degenerate_rows,
     time_s)."""
 
 def gdc_batch(
@@ -159,7 +159,7 @@ def gdc_batch(
     lidars_m: Sequence[F32],
     P: Union[F64, Sequence[F64]],
     preset: Literal["beams", "random", "completion"] = "beams",
-    solver: Optional[Literal["reference"]] = None,
+    solver: Optional[Literal["fast", "reference"]] = None,
     *,
     k: Optional[int] = None,
     recon_tol: Optional[float] = None,
