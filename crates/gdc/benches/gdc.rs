@@ -90,14 +90,7 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
 
 /// How far the fast solver's output is from the reference solver's on this frame.
 fn print_solver_difference(f: &BenchFrame, params: &GdcParams) {
-    let run = |solver| {
-        let p = GdcParams {
-            solver,
-            ..params.clone()
-        };
-        correct(&f.pred, &f.lidar, &f.calib, &p).expect("gdc")
-    };
-    let (fast, reference) = (run(GdcSolver::Fast), run(GdcSolver::Reference));
+    let (fast, reference) = common::with_both_solvers(f, params);
     let free = fast.masks.free_pixels();
     let diffs: Vec<f64> = free
         .iter()

@@ -6,7 +6,7 @@
 #[path = "../benches/common/mod.rs"]
 mod common;
 
-use fd_gdc::{correct, GdcParams, GdcSolver};
+use fd_gdc::GdcParams;
 use fd_geom::DepthMap;
 
 /// AbsRel and RMSE (m) of `depth_m` against the held-out points within (1e-3, 80) m, over the
@@ -34,14 +34,7 @@ fn gdc_improves_held_out_accuracy_and_the_fast_solver_is_as_accurate() {
             .held_out
             .as_ref()
             .expect("synthetic frames hold out beams");
-        let run = |solver| {
-            let p = GdcParams {
-                solver,
-                ..params.clone()
-            };
-            correct(&f.pred, &f.lidar, &f.calib, &p).expect("gdc")
-        };
-        let (fast, reference) = (run(GdcSolver::Fast), run(GdcSolver::Reference));
+        let (fast, reference) = common::with_both_solvers(&f, &params);
         let band = &fast.masks.free;
         let rows = [
             scores(&f.pred, truth, band),

@@ -5,7 +5,7 @@
 // Each bench uses part of this module.
 #![allow(dead_code)]
 
-use fd_gdc::GdcCalib;
+use fd_gdc::{correct, GdcCalib, GdcOutput, GdcParams, GdcSolver};
 use fd_geom::{DepthMap, ImageSize};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,6 +29,18 @@ pub struct BenchFrame {
 
 /// The grid rows of FusionDepth's 4 beams.
 const GIVEN_ROWS: [usize; 4] = [2, 7, 12, 16];
+
+/// GDC of `f` with `params` under the fast and the reference solver.
+pub fn with_both_solvers(f: &BenchFrame, params: &GdcParams) -> (GdcOutput, GdcOutput) {
+    let run = |solver| {
+        let p = GdcParams {
+            solver,
+            ..params.clone()
+        };
+        correct(&f.pred, &f.lidar, &f.calib, &p).expect("gdc")
+    };
+    (run(GdcSolver::Fast), run(GdcSolver::Reference))
+}
 
 /// KITTI 2011_09_26 `P_rect_02` at 1242×375.
 pub const P_RECT_02: [[f64; 4]; 3] = [
