@@ -129,8 +129,10 @@ pub struct SparsifyArgs {
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
 pub enum DepthKindArg {
     /// Camera z (the network input and training target convention).
+    #[value(alias = "camera_z")]
     CameraZ,
     /// Velodyne x (the official evaluation GT convention).
+    #[value(alias = "velo_x")]
     VeloX,
 }
 
@@ -391,10 +393,13 @@ pub enum FusionArg {
     /// FusionDepth: separate PDR encoder, features summed at every level (default).
     Feature,
     /// Monocular baseline: the image only.
+    #[value(alias = "image_only")]
     ImageOnly,
     /// RGB + sparse depth as a 4-channel input.
+    #[value(alias = "input_sparse")]
     InputSparse,
     /// RGB + PDR as a 5-channel input.
+    #[value(alias = "input_pdr")]
     InputPdr,
     /// PDR concatenated before the last disparity head.
     Output,
@@ -750,6 +755,7 @@ pub struct InferArgs {
 pub enum CompletionSetArg {
     /// `depth_selection/val_selection_cropped` (1 000 frames with GT).
     #[value(name = "val_selection")]
+    #[value(alias = "val_selection")]
     ValSelection,
     /// `depth_selection/test_depth_completion_anonymous` (1 000 frames, GT on the server).
     Test,

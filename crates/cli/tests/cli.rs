@@ -263,6 +263,29 @@ fn train_resume_and_evaluate_a_model() {
     ]);
     assert!(toml.contains("input_hw = [64, 192]"), "{toml}");
     std::fs::write(&config, &toml).unwrap();
+
+    // One spelling printed, both accepted: `--fusion image_only` as well as `image-only` on the
+    // command line, `"image-only"` as well as `"image_only"` in a configuration file.
+    let image_only = ok(&[
+        "train",
+        "--config",
+        s(&config),
+        "--fusion",
+        "image_only",
+        "--print-config",
+    ]);
+    assert!(
+        image_only.contains("fusion = \"image_only\""),
+        "{image_only}"
+    );
+    let kebab = tmp.path().join("kebab.toml");
+    std::fs::write(
+        &kebab,
+        image_only.replace("\"image_only\"", "\"image-only\""),
+    )
+    .unwrap();
+    let back = ok(&["train", "--config", s(&kebab), "--print-config"]);
+    assert!(back.contains("fusion = \"image_only\""), "{back}");
     assert!(
         checkpoints(&run).is_empty(),
         "--print-config must not train"

@@ -644,9 +644,11 @@ impl ResizeFilter {
 pub enum LidarInput {
     /// A velodyne scan sub-sampled with [`Preprocessing::beams`] (FusionDepth's 4-beam setting).
     #[default]
+    #[serde(alias = "sampled-scan")]
     SampledScan,
     /// The whole scan as projected into the image (KITTI depth completion's `velodyne_raw`
     /// maps); [`Preprocessing::beams`] does not apply.
+    #[serde(alias = "full-scan")]
     FullScan,
 }
 

@@ -18,10 +18,13 @@ pub enum Fusion {
     #[default]
     Feature,
     /// Monocular baseline: image encoder only.
+    #[serde(alias = "image-only")]
     ImageOnly,
     /// Input level, raw LiDAR: RGB + sparse depth/100 as a 4-channel input (`--cat_4beam_to_color`).
+    #[serde(alias = "input-sparse")]
     InputSparse,
     /// Input level, PDR: RGB + PDR as a 5-channel input (`--cat2start`).
+    #[serde(alias = "input-pdr")]
     InputPdr,
     /// Output level: the PDR concatenated before the scale-0 disparity head (`--cat2end`).
     Output,

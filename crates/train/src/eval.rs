@@ -33,6 +33,7 @@ pub enum GtSource {
     #[default]
     Velodyne,
     /// Dense camera-z GT of a synthetic drive: `<drive>/gt/depth_0C/%010d.npy`.
+    #[serde(alias = "synth-npy")]
     SynthNpy,
 }
 
@@ -209,10 +210,12 @@ pub fn read_gt(
 #[serde(rename_all = "snake_case")]
 pub enum Protocol {
     /// Per-image median(GT)/median(pred) (the official default).
+    #[serde(alias = "median-gt")]
     MedianGt,
     /// No GT scaling: network depth × metres-per-unit (26 for the official LiDAR term).
     Metric,
     /// Scale from the sparse LiDAR points of the frame only.
+    #[serde(alias = "median-lidar")]
     MedianLidar,
 }
 

@@ -13,6 +13,7 @@ pub enum LidarLoss {
     /// No LiDAR term (pure self-supervision).
     Off,
     /// The official term: network depth × `metres_per_unit` (26) compared with the LiDAR.
+    #[serde(alias = "scale-invariant")]
     ScaleInvariant {
         /// Network depth units → metres (the reference's hard-coded 26).
         metres_per_unit: f64,

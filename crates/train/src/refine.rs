@@ -57,8 +57,10 @@ use crate::TrainError;
 pub enum PoseTranslation {
     /// × the stage-1 metres per unit, consistent with metric depth.
     #[default]
+    #[serde(alias = "to-metres")]
     ToMetres,
     /// As predicted (stage-1 units), as the official refiner does.
+    #[serde(alias = "as-predicted")]
     AsPredicted,
 }
 

@@ -15,6 +15,7 @@ pub enum GridConvention {
     #[default]
     Official,
     /// Exact: u/(W−1) normalisation with `align_corners = True`, so u samples pixel u.
+    #[serde(alias = "align-corners")]
     AlignCorners,
 }
 
