@@ -5,19 +5,20 @@ use std::path::PathBuf;
 use fd_geom::ImageSize;
 
 /// What can go wrong while loading a model, preparing a frame, predicting or writing.
+// A cause that the message prints is a plain field, not a `#[source]`: an error-chain printer
+// (`{:#}`) would otherwise say it twice.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum InferError {
     /// The checkpoint folder could not be loaded: unreadable `checkpoint.json`, missing or
     /// unreadable weights, or weights of a different architecture (missing/unexpected keys,
     /// shape mismatches).
-    #[error("checkpoint {}: {source}", .dir.display())]
+    #[error("checkpoint {}: {cause}", .dir.display())]
     Checkpoint {
         /// The checkpoint folder.
         dir: PathBuf,
         /// The cause (names the file inside the folder).
-        #[source]
-        source: Box<fd_nn::NnError>,
+        cause: Box<fd_nn::NnError>,
     },
     /// The checkpoint loaded but cannot be used for inference as described.
     #[error("checkpoint {}: {reason}", .dir.display())]
@@ -93,31 +94,28 @@ pub enum InferError {
         reason: String,
     },
     /// A geometric step failed (sizes, parameters).
-    #[error("{frame}: {source}")]
+    #[error("{frame}: {cause}")]
     Geom {
         /// The frame.
         frame: String,
         /// The cause.
-        #[source]
-        source: fd_geom::GeomError,
+        cause: fd_geom::GeomError,
     },
     /// The network failed on a frame.
-    #[error("{frame}: network: {source}")]
+    #[error("{frame}: network: {cause}")]
     Network {
         /// The frame.
         frame: String,
         /// The cause.
-        #[source]
-        source: Box<fd_nn::NnError>,
+        cause: Box<fd_nn::NnError>,
     },
     /// GDC failed on a frame.
-    #[error("{frame}: GDC: {source}")]
+    #[error("{frame}: GDC: {cause}")]
     Gdc {
         /// The frame.
         frame: String,
         /// The cause.
-        #[source]
-        source: fd_gdc::GdcError,
+        cause: fd_gdc::GdcError,
     },
     /// Another per-frame failure.
     #[error("{frame}: {reason}")]
@@ -142,14 +140,14 @@ impl InferError {
     pub(crate) fn geom(frame: &str, source: fd_geom::GeomError) -> Self {
         Self::Geom {
             frame: frame.to_owned(),
-            source,
+            cause: source,
         }
     }
 
     pub(crate) fn network(frame: &str, source: fd_nn::NnError) -> Self {
         Self::Network {
             frame: frame.to_owned(),
-            source: Box::new(source),
+            cause: Box::new(source),
         }
     }
 }

@@ -236,7 +236,7 @@ impl Predictor {
         let (model, meta) =
             FusionModel::load_any(dir, opts.device).map_err(|source| InferError::Checkpoint {
                 dir: dir.to_owned(),
-                source: Box::new(source),
+                cause: Box::new(source),
             })?;
         Self::from_model(model, meta, dir, opts)
     }
@@ -497,9 +497,9 @@ impl Predictor {
             None => (depth_m, None, None),
             Some(params) => {
                 let t = Instant::now();
-                let gdc_err = |source| InferError::Gdc {
+                let gdc_err = |cause| InferError::Gdc {
                     frame: p.name.clone(),
-                    source,
+                    cause,
                 };
                 let calib = GdcCalib::from_matrix(&p.calib.p_rect).map_err(gdc_err)?;
                 let out = fd_gdc::correct(&depth_m, &p.lidar_native_m, &calib, params)

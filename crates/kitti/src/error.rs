@@ -3,17 +3,18 @@
 use std::path::PathBuf;
 
 /// Everything that can be wrong with KITTI-format input or output; each variant names the file.
+// A cause that the message prints is a plain field, not a `#[source]`: an error-chain printer
+// (`{:#}`) would otherwise say it twice.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum KittiError {
     /// An operating-system error while reading or writing a file.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {cause}", .path.display())]
     Io {
         /// The file involved.
         path: PathBuf,
         /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A file that must exist does not.
     #[error("{}: missing {what}", .path.display())]
@@ -94,7 +95,7 @@ impl KittiError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 
@@ -104,5 +105,18 @@ impl KittiError {
             path: path.into(),
             message: message.into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_io_cause_is_said_once() {
+        let e = KittiError::io("scan.bin", std::io::Error::other("disk on fire"));
+        assert_eq!(e.to_string(), "scan.bin: disk on fire");
+        // A chain printer (anyhow's `{:#}`) adds the sources: there are none to repeat.
+        assert!(std::error::Error::source(&e).is_none());
     }
 }

@@ -21,7 +21,7 @@ pub(crate) fn kitti(e: KittiError) -> PyErr {
     let message = e.to_string();
     match &e {
         KittiError::Missing { .. } => PyFileNotFoundError::new_err(message),
-        KittiError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+        KittiError::Io { cause, .. } if cause.kind() == std::io::ErrorKind::NotFound => {
             PyFileNotFoundError::new_err(message)
         }
         KittiError::Io { .. } | KittiError::Locked { .. } => PyOSError::new_err(message),

@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 /// Everything that can go wrong while loading data, training or evaluating.
+// A cause that the message prints is a plain field, not a `#[source]`: an error-chain printer
+// (`{:#}`) would otherwise say it twice.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum TrainError {
@@ -19,13 +21,12 @@ pub enum TrainError {
     #[error(transparent)]
     Geom(#[from] fd_geom::GeomError),
     /// A file could not be read or written.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {cause}", .path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A config file or value is invalid.
     #[error("invalid configuration: {0}")]
@@ -80,7 +81,22 @@ impl TrainError {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         TrainError::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_io_cause_is_said_once() {
+        let e = TrainError::io(
+            "log.csv",
+            std::io::Error::other("File exists (os error 17)"),
+        );
+        assert_eq!(e.to_string(), "log.csv: File exists (os error 17)");
+        assert!(std::error::Error::source(&e).is_none());
     }
 }
