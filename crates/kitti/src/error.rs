@@ -56,6 +56,15 @@ pub enum KittiError {
         /// Values expected.
         expected: usize,
     },
+    /// A piece of text (a split line, a drive folder, a time stamp) is not what it must be; for
+    /// text without a file of its own (a file's lines are reported as [`KittiError::Parse`]).
+    #[error("{problem}")]
+    InvalidText {
+        /// What the text should have been: "split line", "drive folder", "time stamp".
+        what: &'static str,
+        /// What is wrong, quoting the text.
+        problem: String,
+    },
     /// A file's content is malformed (wrong length, bad header, corrupt image, ...).
     #[error("{}: {message}", .path.display())]
     Malformed {
@@ -97,6 +106,11 @@ impl KittiError {
             path: path.into(),
             cause: source,
         }
+    }
+
+    /// An [`KittiError::InvalidText`] about a `what`.
+    pub(crate) fn invalid_text(what: &'static str, problem: String) -> Self {
+        Self::InvalidText { what, problem }
     }
 
     /// A malformed-content error for `path`.

@@ -31,19 +31,21 @@ pub struct DriveId {
 
 impl DriveId {
     /// Parses `<date>/<drive>` (a trailing `/` is ignored). Both parts must be non-empty plain
-    /// folder names (no `..`, no further `/` or `\`); the message says what is wrong.
-    pub fn parse(folder: &str) -> Result<Self, String> {
+    /// folder names (no `..`, no further `/` or `\`); the error says what is wrong.
+    pub fn parse(folder: &str) -> Result<Self, KittiError> {
         let folder = folder.trim().trim_end_matches('/');
+        let bad = || {
+            KittiError::invalid_text(
+                "drive folder",
+                format!("`{folder}` is not a drive folder `<date>/<date>_drive_<NNNN>_sync`"),
+            )
+        };
         let Some((date, name)) = folder.split_once('/') else {
-            return Err(format!(
-                "`{folder}` is not a drive folder `<date>/<date>_drive_<NNNN>_sync`"
-            ));
+            return Err(bad());
         };
         let plain = |s: &str| !s.is_empty() && s != "." && s != ".." && !s.contains(['/', '\\']);
         if !plain(date) || !plain(name) {
-            return Err(format!(
-                "`{folder}` is not a drive folder `<date>/<date>_drive_<NNNN>_sync`"
-            ));
+            return Err(bad());
         }
         Ok(Self {
             folder: folder.to_string(),

@@ -56,27 +56,28 @@ fn camera_of_side(side: &str) -> Option<Camera> {
     }
 }
 
-/// Parses one non-blank split line; the message says what is wrong.
-pub fn parse_split_line(line: &str) -> Result<FrameRef, String> {
+/// Parses one non-blank split line; the error says what is wrong.
+pub fn parse_split_line(line: &str) -> Result<FrameRef, KittiError> {
+    let bad = |problem: String| KittiError::invalid_text("split line", problem);
     let fields: Vec<&str> = line.split_whitespace().collect();
     let [folder, frame, side] = fields.as_slice() else {
-        return Err(format!(
+        return Err(bad(format!(
             "expected 3 fields `<date>/<drive>_sync <frame> <l|r>`, found {}: `{}`",
             fields.len(),
             line.trim()
-        ));
+        )));
     };
     let drive = DriveId::parse(folder)?;
     if frame.is_empty() || !frame.bytes().all(|b| b.is_ascii_digit()) {
-        return Err(format!(
+        return Err(bad(format!(
             "frame index `{frame}` is not a non-negative integer"
-        ));
+        )));
     }
     let frame: u32 = frame
         .parse()
-        .map_err(|_| format!("frame index `{frame}` is too large"))?;
+        .map_err(|_| bad(format!("frame index `{frame}` is too large")))?;
     let camera = camera_of_side(side)
-        .ok_or_else(|| format!("side `{side}` is not `l` or `r` (or `2`/`3`)"))?;
+        .ok_or_else(|| bad(format!("side `{side}` is not `l` or `r` (or `2`/`3`)")))?;
     Ok(FrameRef::new(drive, frame, camera))
 }
 
@@ -105,10 +106,10 @@ pub fn parse_split(path: &Path, text: &str) -> Result<Split, KittiError> {
         if line.is_empty() {
             continue;
         }
-        let frame = parse_split_line(line).map_err(|message| KittiError::Parse {
+        let frame = parse_split_line(line).map_err(|e| KittiError::Parse {
             path: path.to_path_buf(),
             line: i + 1,
-            message,
+            message: e.to_string(),
         })?;
         entries.push(SplitEntry { frame, line: i + 1 });
     }
@@ -199,5 +200,12 @@ mod tests {
         assert!(parse_split_line("2011_09_26/x_sync 1 s").is_err());
         assert!(parse_split_line("2011_09_26/x_sync 1").is_err());
         assert!(parse_split_line("2011_09_26/x_sync 99999999999 l").is_err());
+        // Typed: a bad drive folder inside a line is a drive-folder error, the rest line errors.
+        let kind = |line: &str| match parse_split_line(line) {
+            Err(KittiError::InvalidText { what, .. }) => what,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(kind("2011_09_26/x_sync 1 s"), "split line");
+        assert_eq!(kind("nodrive 1 l"), "drive folder");
     }
 }

@@ -66,11 +66,16 @@ fn days_in_month(year: i32, month: u32) -> u32 {
 }
 
 impl Timestamp {
-    /// Parses `YYYY-MM-DD HH:MM:SS[.f…]` with 0 to 9 fractional digits; the message says what is
+    /// Parses `YYYY-MM-DD HH:MM:SS[.f…]` with 0 to 9 fractional digits; the error says what is
     /// wrong.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, KittiError> {
         let text = text.trim();
-        let bad = || format!("`{text}` is not a time stamp `YYYY-MM-DD HH:MM:SS.fffffffff`");
+        let bad = || {
+            KittiError::invalid_text(
+                "time stamp",
+                format!("`{text}` is not a time stamp `YYYY-MM-DD HH:MM:SS.fffffffff`"),
+            )
+        };
         let (date, time) = text.split_once(' ').ok_or_else(bad)?;
         let time = time.trim_start();
         let mut d = date.split('-');
@@ -90,8 +95,9 @@ impl Timestamp {
             return Err(bad());
         }
         if frac.len() > 9 || !(frac.is_empty() || digits(frac)) {
-            return Err(format!(
-                "`{text}`: the fraction of a second must be 1 to 9 digits"
+            return Err(KittiError::invalid_text(
+                "time stamp",
+                format!("`{text}`: the fraction of a second must be 1 to 9 digits"),
             ));
         }
         let num = |s: &str| s.parse::<u32>().map_err(|_| bad());
@@ -109,7 +115,10 @@ impl Timestamp {
             || minute > 59
             || second > 60
         {
-            return Err(format!("`{text}`: date or time field out of range"));
+            return Err(KittiError::invalid_text(
+                "time stamp",
+                format!("`{text}`: date or time field out of range"),
+            ));
         }
         Ok(Self {
             year,
@@ -224,10 +233,10 @@ pub fn parse_timestamps(path: &Path, text: &str) -> Result<Timestamps, KittiErro
         if line.is_empty() {
             continue;
         }
-        let stamp = Timestamp::parse(line).map_err(|message| KittiError::Parse {
+        let stamp = Timestamp::parse(line).map_err(|e| KittiError::Parse {
             path: path.to_path_buf(),
             line: i + 1,
-            message,
+            message: e.to_string(),
         })?;
         stamps.push(stamp);
         raw.push(line.to_string());

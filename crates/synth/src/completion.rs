@@ -281,8 +281,8 @@ pub fn write_completion_layout(
 
     let calib = Calibration::load_dir(&drive.date_dir)?;
     let ds = CompletionDataset::new(out, &drive.root);
-    let drive_id =
-        DriveId::parse(&format!("{}/{}", drive.date, drive.drive)).map_err(SynthError::Config)?;
+    let drive_id = DriveId::parse(&format!("{}/{}", drive.date, drive.drive))
+        .map_err(|e| SynthError::Config(e.to_string()))?;
     let both = [Camera::Left, Camera::Right];
     let total = 2 * (opts.train_frames.len() + opts.val_frames.len() + opts.selection_frames.len())
         + opts.test_frames.len();

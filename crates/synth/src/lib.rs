@@ -51,13 +51,12 @@ pub enum SynthError {
     #[error(transparent)]
     Kitti(#[from] KittiError),
     /// An operating-system error on a path.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: {cause}", .path.display())]
     Io {
         /// The path involved.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (printed in the message, so not a `#[source]`: said once).
+        cause: std::io::Error,
     },
     /// A frame index past the end of the drive.
     #[error("frame {frame} is out of range: the drive has {frames} frames")]
@@ -79,7 +78,7 @@ impl SynthError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         }
     }
 }
