@@ -31,6 +31,48 @@ pub enum TrainError {
     /// A config file or value is invalid.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// A JSON file or document (a config, a run state, the teacher cache's info) could not be
+    /// read or written.
+    #[error("{what}: {cause}")]
+    Json {
+        /// The file, or the document's name.
+        what: String,
+        /// The parser's or writer's error (printed in the message, so not a `#[source]`).
+        cause: serde_json::Error,
+    },
+    /// An image could not be encoded.
+    #[error("{}: {cause}", .path.display())]
+    ImageEncode {
+        /// The file it was for.
+        path: PathBuf,
+        /// The encoder's error.
+        cause: image::ImageError,
+    },
+    /// A metric could not be computed on a frame.
+    #[error("{frame}: {cause}")]
+    Metrics {
+        /// The frame.
+        frame: String,
+        /// The cause.
+        cause: fd_metrics::MetricsError,
+    },
+    /// The networks lack a part this step needs (a PoseNet, a RefineNet, PDR features).
+    #[error("{0}")]
+    MissingNetwork(String),
+    /// A checkpoint lacks a weight the model needs.
+    #[error("{}: checkpoint lacks {key}", .dir.display())]
+    MissingCheckpointKey {
+        /// The checkpoint folder.
+        dir: PathBuf,
+        /// The variable name.
+        key: String,
+    },
+    /// A frame has no ground truth where it is needed.
+    #[error("{frame} has no ground truth to validate against")]
+    NoGroundTruth {
+        /// The frame.
+        frame: String,
+    },
     /// A number of a run configuration is not finite or out of its range.
     #[error("invalid setting `{key}` = {value}: {rule}")]
     InvalidSetting {
@@ -77,6 +119,14 @@ pub enum TrainError {
 }
 
 impl TrainError {
+    /// A JSON error about `what` (a path or a document's name).
+    pub(crate) fn json(what: impl std::fmt::Display, cause: serde_json::Error) -> Self {
+        TrainError::Json {
+            what: what.to_string(),
+            cause,
+        }
+    }
+
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         TrainError::Io {
@@ -97,6 +147,16 @@ mod tests {
             std::io::Error::other("File exists (os error 17)"),
         );
         assert_eq!(e.to_string(), "log.csv: File exists (os error 17)");
+        assert!(std::error::Error::source(&e).is_none());
+    }
+
+    #[test]
+    fn a_json_error_names_its_file_and_is_not_a_configuration_error() {
+        let cause = serde_json::from_str::<u32>("{").unwrap_err();
+        let text = cause.to_string();
+        let e = TrainError::json("run/state.json", cause);
+        assert!(matches!(e, TrainError::Json { .. }));
+        assert_eq!(e.to_string(), format!("run/state.json: {text}"));
         assert!(std::error::Error::source(&e).is_none());
     }
 }

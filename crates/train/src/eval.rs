@@ -130,8 +130,8 @@ pub fn load_completion_frame(
     cfg: &DataConfig,
 ) -> Result<(EvalFrame, DepthMap), TrainError> {
     let sample = ds.read_sample(frame, Some(crop))?;
-    let gt = sample.gt_m.ok_or_else(|| {
-        TrainError::Config(format!("{frame} has no ground truth to validate against"))
+    let gt = sample.gt_m.ok_or_else(|| TrainError::NoGroundTruth {
+        frame: frame.to_string(),
     })?;
     let map = lidar_map_from_sparse(
         &SparseDepth::from_depth_map(&sample.sparse_m),
@@ -278,7 +278,10 @@ pub fn evaluate_with(
         let disp = predict(&frame)?;
         let gt_m = read_gt(raw, f, gt, frame.native_size)?;
         let id = format!("{} {} {:?}", f.drive.folder(), f.frame, f.camera);
-        let err = |e: fd_metrics::MetricsError| TrainError::Config(format!("{id}: {e}"));
+        let err = |cause: fd_metrics::MetricsError| TrainError::Metrics {
+            frame: id.clone(),
+            cause,
+        };
         // The official path (cv2-bilinear disparity to the GT size, then 1/x), once per frame.
         let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
         for ((_, scaling), acc) in protocols.iter().zip(accs.iter_mut()) {
@@ -345,7 +348,10 @@ pub fn evaluate_completion_with(
         let (frame, gt_m) = load_completion_frame(ds, f, crop, data)?;
         let disp = predict(&frame)?;
         let id = f.to_string();
-        let err = |e: fd_metrics::MetricsError| TrainError::Config(format!("{id}: {e}"));
+        let err = |cause: fd_metrics::MetricsError| TrainError::Metrics {
+            frame: id.clone(),
+            cause,
+        };
         let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
         for (i, (p, scaling)) in protocols.iter().enumerate() {
             let cfg = EigenConfig {

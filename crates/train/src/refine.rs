@@ -215,8 +215,7 @@ impl RefineRunConfig {
     /// Reads a JSON config (unknown keys are errors).
     pub fn from_json_file(path: &Path) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-        serde_json::from_slice(&bytes)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+        serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))
     }
 }
 
@@ -242,7 +241,7 @@ pub fn refine_forward(
     let refine = nets
         .refine
         .as_ref()
-        .ok_or_else(|| TrainError::Config("these networks have no RefineNet".into()))?;
+        .ok_or_else(|| TrainError::MissingNetwork("these networks have no RefineNet".into()))?;
     check_refinable(&nets.arch)?;
     let (initial, maps, fused) = tch::no_grad(|| -> Result<_, TrainError> {
         let fwd = nets.depth.forward_t(
@@ -261,10 +260,9 @@ pub fn refine_forward(
             input.inv_k,
             window,
         )?;
-        let pdr = fwd
-            .pdr
-            .as_ref()
-            .ok_or_else(|| TrainError::Config("missing PDR features".into()))?;
+        let pdr = fwd.pdr.as_ref().ok_or_else(|| {
+            TrainError::MissingNetwork("the stage-1 forward gave no PDR features".into())
+        })?;
         Ok((initial, maps, fwd.image.fused_sum(pdr)))
     })?;
     let out = refine.forward(&fused, &maps.maps);
@@ -331,10 +329,9 @@ fn frozen_poses(
     batch: &TrainBatch,
     scale: f64,
 ) -> Result<SourcePoses, TrainError> {
-    let pose = nets
-        .pose
-        .as_ref()
-        .ok_or_else(|| TrainError::Config("stage-2 training needs the stage-1 PoseNet".into()))?;
+    let pose = nets.pose.as_ref().ok_or_else(|| {
+        TrainError::MissingNetwork("stage-2 training needs the stage-1 PoseNet".into())
+    })?;
     Ok(tch::no_grad(|| {
         let pdr = nets
             .arch
@@ -512,7 +509,10 @@ fn copy_vars(
                     v.f_copy_(s)?;
                 }
                 None if all || !is_refine_var(&k) => {
-                    return Err(TrainError::Config(format!("{}: lacks {k}", what.display())));
+                    return Err(TrainError::MissingCheckpointKey {
+                        dir: what.to_path_buf(),
+                        key: k.clone(),
+                    });
                 }
                 None => {}
             }
@@ -571,7 +571,7 @@ fn init_refine_depth(model: &FusionModel, depth_m: f64) -> Result<(), TrainError
         for h in &heads {
             let v = vars
                 .get(h)
-                .ok_or_else(|| TrainError::Config(format!("the RefineNet has no {h}")))?;
+                .ok_or_else(|| TrainError::MissingNetwork(format!("the RefineNet has no {h}")))?;
             let _ = v.shallow_clone().fill_(logit);
         }
         Ok(())
@@ -674,7 +674,7 @@ pub fn train_refine(
     let s1_arch = stage1.model.nets.arch;
     check_refinable(&s1_arch)?;
     if !s1_arch.pose {
-        return Err(TrainError::Config(format!(
+        return Err(TrainError::MissingNetwork(format!(
             "{}: stage-2 training needs the stage-1 PoseNet, which this checkpoint lacks",
             cfg.stage1_checkpoint.display()
         )));
@@ -830,8 +830,8 @@ impl StepStage<RefineRunConfig> for Stage2Steps<'_> {
     fn checkpoint(&mut self, opt: &Adam, state: &RefineState) -> Result<PathBuf, TrainError> {
         self.meta.step = state.step;
         self.meta.epoch = state.epoch;
-        let json = serde_json::to_vec_pretty(state)
-            .map_err(|e| TrainError::Config(format!("stage-2 state: {e}")))?;
+        let json =
+            serde_json::to_vec_pretty(state).map_err(|e| TrainError::json("stage-2 state", e))?;
         write_checkpoint(
             &self.cfg.out_dir,
             state.step,

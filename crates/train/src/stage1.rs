@@ -43,7 +43,7 @@ pub fn stage1_forward(
     let pose_net = nets
         .pose
         .as_ref()
-        .ok_or_else(|| TrainError::Config("stage-1 training needs the PoseNet".into()))?;
+        .ok_or_else(|| TrainError::MissingNetwork("stage-1 training needs the PoseNet".into()))?;
     let fwd = nets.depth.forward_t(
         &DepthInput {
             color: &batch.color_aug.cur,

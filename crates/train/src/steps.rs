@@ -62,8 +62,8 @@ impl<C: Clone + DeserializeOwned> RunState<C> {
     pub(crate) fn resume_from(&mut self, dir: &Path) -> Result<(), TrainError> {
         let path = dir.join(STATE_FILE);
         let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let old: RunState<C> = serde_json::from_slice(&bytes)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        let old: RunState<C> =
+            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
         self.step = old.step;
         self.epoch = old.epoch;
         self.batch_in_epoch = old.batch_in_epoch;
@@ -195,7 +195,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
 ) -> Result<TrainSummary, TrainError> {
     let lp = settings;
     let config_json = serde_json::to_vec_pretty(&state.config)
-        .map_err(|e| TrainError::Config(format!("run configuration: {e}")))?;
+        .map_err(|e| TrainError::json("run configuration", e))?;
     write_file_atomic(&lp.out_dir.join(RUN_CONFIG_FILE), &config_json)?;
     let mut log = LossLog::open(lp.out_dir, state.step)?;
     let mut log_written: Option<Instant> = None;

@@ -343,8 +343,8 @@ fn check_cache_info(cache_dir: &Path, info: &CacheInfo, overwrite: bool) -> Resu
     let path = cache_dir.join(CACHE_INFO_FILE);
     if path.is_file() && !overwrite {
         let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let old: CacheInfo = serde_json::from_slice(&bytes)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        let old: CacheInfo =
+            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
         if &old != info {
             return Err(TrainError::Config(format!(
                 "{}: the cache was made by another teacher ({} step {}, GDC {}); use a new \
@@ -357,8 +357,7 @@ fn check_cache_info(cache_dir: &Path, info: &CacheInfo, overwrite: bool) -> Resu
         }
         return Ok(());
     }
-    let json = serde_json::to_vec_pretty(info)
-        .map_err(|e| TrainError::Config(format!("teacher info: {e}")))?;
+    let json = serde_json::to_vec_pretty(info).map_err(|e| TrainError::json("teacher info", e))?;
     crate::trainer::write_file_atomic(&path, &json)
 }
 

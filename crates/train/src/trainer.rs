@@ -233,8 +233,7 @@ impl RunConfig {
     /// Reads a JSON config (unknown keys are errors).
     pub fn from_json_file(path: &Path) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-        serde_json::from_slice(&bytes)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))
+        serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))
     }
 }
 
@@ -400,8 +399,7 @@ fn save_checkpoint(
             state.config.loss.lidar.metres_per_unit()
         )),
     });
-    let json = serde_json::to_vec_pretty(state)
-        .map_err(|e| TrainError::Config(format!("train state: {e}")))?;
+    let json = serde_json::to_vec_pretty(state).map_err(|e| TrainError::json("train state", e))?;
     write_checkpoint(
         &state.config.out_dir,
         state.step,
@@ -550,9 +548,12 @@ pub fn train(
             let src = loaded.vs.variables();
             tch::no_grad(|| -> Result<(), TrainError> {
                 for (k, mut v) in model.vs.variables() {
-                    let s = src.get(&k).ok_or_else(|| {
-                        TrainError::Config(format!("{}: checkpoint lacks {k}", dir.display()))
-                    })?;
+                    let s = src
+                        .get(&k)
+                        .ok_or_else(|| TrainError::MissingCheckpointKey {
+                            dir: dir.to_path_buf(),
+                            key: k.clone(),
+                        })?;
                     v.f_copy_(s)?;
                 }
                 Ok(())
@@ -804,7 +805,10 @@ pub fn plot_loss_curve(points: &[(u64, f64)], path: &Path) -> Result<(), TrainEr
             &mut std::io::Cursor::new(&mut bytes),
             image::ImageFormat::Png,
         )
-        .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+        .map_err(|cause| TrainError::ImageEncode {
+            path: path.to_path_buf(),
+            cause,
+        })?;
     write_file_atomic(path, &bytes)
 }
 
