@@ -51,8 +51,8 @@ pub enum DepthScale {
     /// × the checkpoint's metres-per-unit (26 after the official stage 1; 1 for refined depth).
     #[default]
     Checkpoint,
-    /// × median(LiDAR) / median(prediction) over the frame's LiDAR pixels (1 mm … 80 m), as the
-    /// reference does before GDC.
+    /// × median(LiDAR) / median(prediction) over the LiDAR pixels (1 mm … 80 m) inside the Garg
+    /// crop: the rule the reference applies before GDC (`fd_metrics::lidar_median_ratio`).
     LidarMedian,
 }
 
@@ -222,11 +222,6 @@ pub(crate) fn size_policy(input: FrameInput, check: bool) -> FrameInput {
         calib: Arc::new(calib),
         ..input
     }
-}
-
-/// numpy's median (mean of the middle pair) of `v`, reordered in place.
-fn median(v: &mut [f32]) -> Option<f32> {
-    fd_metrics::Median::NumpyMean.of_mut(v)
 }
 
 impl Predictor {
@@ -470,20 +465,20 @@ impl Predictor {
         let scale = match self.opts.scale {
             DepthScale::Checkpoint => metres_per_unit,
             DepthScale::LidarMedian => {
-                let (mut lidar, mut pred): (Vec<f32>, Vec<f32>) = p
-                    .lidar_native_m
-                    .as_slice()
-                    .iter()
-                    .zip(depth_units.as_slice())
-                    .filter(|(&l, &d)| l > 1e-3 && l < 80.0 && d > 0.0 && d.is_finite())
-                    .map(|(&l, &d)| (l, d))
-                    .unzip();
-                match (median(&mut lidar), median(&mut pred)) {
-                    (Some(l), Some(d)) if d > 0.0 => f64::from(l) / f64::from(d),
+                // The teacher's rule (fd-metrics' one LiDAR-median rule, Garg crop).
+                let crop = fd_metrics::Crop::garg(p.lidar_native_m.size());
+                match fd_metrics::lidar_median_ratio(
+                    &depth_units,
+                    &p.lidar_native_m,
+                    &crop,
+                    (1e-3, 80.0),
+                ) {
+                    Ok(ratio) if ratio.is_finite() && ratio > 0.0 => f64::from(ratio),
                     _ => {
                         return Err(InferError::EmptyScan {
                             scan: p.name.clone(),
-                            reason: "no LiDAR pixel between 1 mm and 80 m to scale the depth with"
+                            reason: "no LiDAR pixel between 1 mm and 80 m inside the Garg crop \
+                                     to scale the depth with"
                                 .into(),
                         })
                     }

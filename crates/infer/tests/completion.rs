@@ -306,12 +306,16 @@ fn gdc_and_lidar_scaling_use_the_sparse_map() {
         let n = v.len();
         f64::from(v[(n - 1) / 2] + v[n / 2]) / 2.0
     };
+    // The rule: the LiDAR pixels (1 mm … 80 m) inside the Garg crop.
+    let crop = fd_metrics::Crop::garg(lidar.size());
+    let width = lidar.width();
     let at_lidar = |d: &DepthMap| -> Vec<f32> {
         d.as_slice()
             .iter()
             .zip(lidar.as_slice())
-            .filter(|(_, &g)| g > 1e-3 && g < 80.0)
-            .map(|(&p, _)| p)
+            .enumerate()
+            .filter(|&(i, (_, &g))| g > 1e-3 && g < 80.0 && crop.contains(i / width, i % width))
+            .map(|(_, (&p, _))| p)
             .collect()
     };
     let lidar_median = median(at_lidar(&lidar));

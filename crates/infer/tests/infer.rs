@@ -494,13 +494,17 @@ fn gdc_pastes_the_lidar_and_lidar_scaling_matches_medians() {
         ..PredictorOptions::default()
     });
     let p = scaled.predict(load_raw_frame(5)).unwrap();
+    // The rule: medians over the LiDAR pixels (1 mm … 80 m) inside the Garg crop.
+    let crop = fd_metrics::Crop::garg(p.lidar_native_m.size());
+    let width = p.lidar_native_m.width();
     let (l, d): (Vec<f32>, Vec<f32>) = p
         .lidar_native_m
         .as_slice()
         .iter()
         .zip(p.depth_m.as_slice())
-        .filter(|(&l, _)| l > 1e-3 && l < 80.0)
-        .map(|(&l, &d)| (l, d))
+        .enumerate()
+        .filter(|&(i, (&l, _))| l > 1e-3 && l < 80.0 && crop.contains(i / width, i % width))
+        .map(|(_, (&l, &d))| (l, d))
         .unzip();
     let (ml, md) = (sorted_median(l), sorted_median(d));
     assert!(

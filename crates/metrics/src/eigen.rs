@@ -278,19 +278,7 @@ pub fn eigen_metrics(
         Scaling::MedianLidar => {
             let lidar = lidar_m.ok_or(MetricsError::MissingLidar)?;
             check_same_size("LiDAR map", gt_depth_m, lidar)?;
-            let (mut lidar_vals, mut pred_vals) = (Vec::new(), Vec::new());
-            let lidar_all = lidar.as_slice();
-            for row in crop.top..crop.bottom {
-                for col in crop.left..crop.right {
-                    let idx = row * width + col;
-                    let l = lidar_all[idx];
-                    if l > min && l < max {
-                        lidar_vals.push(l);
-                        pred_vals.push(pred_all[idx]);
-                    }
-                }
-            }
-            median_ratio(&lidar_vals, &pred_vals, "LiDAR")?
+            lidar_median_ratio(pred_depth_m, lidar, &crop, (min, max))?
         }
     };
     apply_ratio(&mut pred, ratio)?;
@@ -301,6 +289,39 @@ pub fn eigen_metrics(
         n: indices.len(),
         ratio,
     })
+}
+
+/// The one LiDAR-median scale of a prediction, used by `--scaling lidar`, the stage-2 teacher
+/// (as `inf_gdc.py` does before GDC) and `infer --lidar-scale`: median(LiDAR) / median(prediction)
+/// (numpy medians, f32) over the LiDAR pixels inside `crop` with `range_m.0 < LiDAR <
+/// range_m.1`. The teacher and `infer` pass the Garg crop and (1e‑3, 80) m.
+pub fn lidar_median_ratio(
+    pred_m: &DepthMap,
+    lidar_m: &DepthMap,
+    crop: &crate::Crop,
+    (min_m, max_m): (f32, f32),
+) -> Result<f32, MetricsError> {
+    if pred_m.size() != lidar_m.size() {
+        return Err(MetricsError::SizeMismatch {
+            what: "prediction vs LiDAR map".into(),
+            expected: lidar_m.size(),
+            found: pred_m.size(),
+        });
+    }
+    let width = lidar_m.width();
+    let (lidar_all, pred_all) = (lidar_m.as_slice(), pred_m.as_slice());
+    let (mut lidar_vals, mut pred_vals) = (Vec::new(), Vec::new());
+    for row in crop.top..crop.bottom {
+        for col in crop.left..crop.right {
+            let idx = row * width + col;
+            let l = lidar_all[idx];
+            if l > min_m && l < max_m {
+                lidar_vals.push(l);
+                pred_vals.push(pred_all[idx]);
+            }
+        }
+    }
+    median_ratio(&lidar_vals, &pred_vals, "LiDAR")
 }
 
 /// median(reference) / median(pred) with numpy's median, in f32.

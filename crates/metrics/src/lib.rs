@@ -29,7 +29,7 @@ pub use completion::{
 pub use crop::{Crop, CropRule};
 pub use eigen::{
     compute_eigen_errors, disparity_to_depth, eigen_metrics, eigen_metrics_from_disparity,
-    EigenConfig, EigenMetrics, Scaling,
+    lidar_median_ratio, EigenConfig, EigenMetrics, Scaling,
 };
 pub use error::MetricsError;
 pub use error_map::{error_map, ErrorKind};

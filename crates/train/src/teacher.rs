@@ -19,7 +19,7 @@ use fd_gdc::{correct, GdcCalib, GdcParams, GdcStatus};
 use fd_geom::{project_velodyne, BeamSampler, DepthKind, DepthMap, ProjectionOptions};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
-use fd_metrics::{resize_bilinear_cv2, Crop, Median};
+use fd_metrics::{resize_bilinear_cv2, Crop};
 use fd_nn::checkpoint::Stage;
 use fd_nn::{CheckpointMeta, FusionModel};
 
@@ -216,22 +216,11 @@ fn native_lidar(
     .to_depth_map())
 }
 
-/// `inf_gdc.py`'s ratio: numpy median of the LiDAR over numpy median of the prediction at the
-/// LiDAR pixels with 1e‑3 < d < 80 inside the Garg crop.
+/// `inf_gdc.py`'s ratio, which is fd-metrics' one LiDAR-median rule with the Garg crop and
+/// (1e‑3, 80) m; `None` when no LiDAR pixel qualifies or the ratio is not finite.
 fn lidar_median_ratio(pred_m: &DepthMap, lidar_m: &DepthMap) -> Option<f32> {
     let crop = Crop::garg(lidar_m.size());
-    let w = lidar_m.width();
-    let (mut l, mut p) = (Vec::new(), Vec::new());
-    for row in crop.top..crop.bottom {
-        for col in crop.left..crop.right {
-            let v = lidar_m.as_slice()[row * w + col];
-            if v > 1e-3 && v < 80.0 {
-                l.push(v);
-                p.push(pred_m.as_slice()[row * w + col]);
-            }
-        }
-    }
-    let ratio = Median::NumpyMean.of_mut(&mut l)? / Median::NumpyMean.of_mut(&mut p)?;
+    let ratio = fd_metrics::lidar_median_ratio(pred_m, lidar_m, &crop, (1e-3, 80.0)).ok()?;
     ratio.is_finite().then_some(ratio)
 }
 
