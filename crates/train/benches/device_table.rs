@@ -118,12 +118,7 @@ fn main() {
         rows.push((format!("stage-1 depth inference, batch {b}"), min, med, b));
     }
 
-    let params = model
-        .vs
-        .variables()
-        .into_iter()
-        .filter(|(_, v)| v.requires_grad())
-        .collect();
+    let params = fd_train::adam::trainable(&model.vs);
     let mut opt = Adam::new(params, 1e-4);
     let batch = random_batch(train_batch, h, w, device);
     let loss = LossConfig::default();

@@ -54,12 +54,7 @@ fn bench(c: &mut Criterion) {
         fd_train::trainer::ModelConfig::default().architecture(),
         Device::Cpu,
     );
-    let params = model
-        .vs
-        .variables()
-        .into_iter()
-        .filter(|(_, v)| v.requires_grad())
-        .collect();
+    let params = fd_train::adam::trainable(&model.vs);
     let mut opt = Adam::new(params, 1e-4);
     let mut g = c.benchmark_group("train_step");
     g.sample_size(10);

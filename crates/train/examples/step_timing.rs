@@ -3,7 +3,6 @@
 //! 640×192 batch 2. Run with
 //! `cargo run -p fd-train --release --example step_timing [-- THREADS [small]]`.
 
-use std::collections::BTreeMap;
 use std::time::Instant;
 
 use fd_kitti::KittiRaw;
@@ -85,12 +84,7 @@ fn main() {
             fd_train::trainer::ModelConfig::default().architecture(),
             Device::Cpu,
         );
-        let params: BTreeMap<_, _> = model
-            .vs
-            .variables()
-            .into_iter()
-            .filter(|(_, v)| v.requires_grad())
-            .collect();
+        let params = fd_train::adam::trainable(&model.vs);
         let n_params: i64 = params.values().map(|p| p.numel() as i64).sum();
         let mut opt = Adam::new(params, 1e-4);
         let mut acc = [0f64; 5];

@@ -24,6 +24,15 @@ pub struct Adam {
     pub eps: f64,
 }
 
+/// The trainable variables of `vs` (those that require gradients), by name: what [`Adam::new`]
+/// is given.
+pub fn trainable(vs: &tch::nn::VarStore) -> BTreeMap<String, Tensor> {
+    vs.variables()
+        .into_iter()
+        .filter(|(_, v)| v.requires_grad())
+        .collect()
+}
+
 impl Adam {
     /// Adam over `params` (the trainable variables) with β = (0.9, 0.999), ε = 1e-8.
     pub fn new(params: BTreeMap<String, Tensor>, lr: f64) -> Self {

@@ -3,7 +3,6 @@
 //! checkpoints every N steps and every epoch, exact resume (weights, Adam moments, step), a NaN
 //! stop, a CSV loss log, a JSONL validation log and a loss-curve PNG.
 
-use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -533,12 +532,7 @@ pub fn train(
     if let Some(p) = &cfg.model.imagenet {
         model.load_imagenet(p)?;
     }
-    let params: BTreeMap<String, tch::Tensor> = model
-        .vs
-        .variables()
-        .into_iter()
-        .filter(|(_, v)| v.requires_grad())
-        .collect();
+    let params = crate::adam::trainable(&model.vs);
     let mut opt = Adam::new(params, settings.schedule.lr);
     let mut state = TrainState::new(cfg);
     let mut last_checkpoint = None;
