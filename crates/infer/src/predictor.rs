@@ -16,13 +16,9 @@ use std::time::Instant;
 use fd_gdc::{GdcCalib, GdcParams, GdcStatus};
 use fd_geom::{BeamSelection, DepthMap, ImageSize, PdrWindow, ProjectionOptions};
 use fd_kitti::RgbImage;
-use fd_metrics::resize_bilinear_cv2;
+use fd_metrics::depth_from_disparity;
 use fd_nn::checkpoint::Stage;
-use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
-use fd_nn::layers::resize_bilinear;
-use fd_nn::nets::DepthInput;
-use fd_nn::refine::{refine_maps, RatioWindow};
-use fd_nn::{CheckpointMeta, Fusion, FusionModel, LidarInput, PerScale};
+use fd_nn::{CheckpointMeta, Fusion, FusionModel, Intrinsics, LidarInput, ModelInput, ModelOutput};
 use tch::{Device, Kind, Tensor};
 
 use crate::preprocess::GDC_LIDAR_PROJECTION;
@@ -159,47 +155,6 @@ pub struct Predictor {
     opts: PredictorOptions,
     pre: Preprocessor,
     use_refine: bool,
-}
-
-/// The reference's 192×640 Garg ratio window, scaled to other input sizes (exact at 192×640).
-fn ratio_window(input_hw: [usize; 2]) -> RatioWindow {
-    let [h, w] = input_hw.map(|d| d as i64);
-    let g = RatioWindow::GARG_192X640;
-    RatioWindow {
-        rows: (g.rows.0 * h / 192, g.rows.1 * h / 192),
-        cols: (g.cols.0 * w / 640, g.cols.1 * w / 640),
-    }
-}
-
-/// Inverse pixel intrinsics `[1,4,4]` per scale from normalised (fx/W, fy/H, cx/W, cy/H), with
-/// row 0 × W/2^s and row 1 × H/2^s as the training data does.
-fn inv_k_per_scale(normalised: [f64; 4], input_hw: [usize; 2], device: Device) -> PerScale<Tensor> {
-    std::array::from_fn(|s| {
-        let w = (input_hw[1] >> s) as f64;
-        let h = (input_hw[0] >> s) as f64;
-        let [fx, fy, cx, cy] = normalised;
-        let (fx, fy, cx, cy) = (fx * w, fy * h, cx * w, cy * h);
-        let inv = [
-            1. / fx,
-            0.,
-            -cx / fx,
-            0.,
-            0.,
-            1. / fy,
-            -cy / fy,
-            0.,
-            0.,
-            0.,
-            1.,
-            0.,
-            0.,
-            0.,
-            0.,
-            1.,
-        ]
-        .map(|v| v as f32);
-        Tensor::from_slice(&inv).view([1, 4, 4]).to_device(device)
-    })
 }
 
 fn to_depth_map(t: &Tensor) -> Result<DepthMap, InferError> {
@@ -362,85 +317,40 @@ impl Predictor {
     pub fn network_disparity(&self, p: &PreparedFrame) -> Result<(DepthMap, f64), InferError> {
         let [h, w] = self.meta.input_hw.map(|d| d as i64);
         let dev = self.opts.device;
-        let nets = &self.model.nets;
-        let net_err = |e| InferError::network(&p.name, e);
-        let (disp, mpu) = tch::no_grad(|| -> Result<(Tensor, f64), InferError> {
-            let color = Tensor::from_slice(&p.color_chw)
-                .view([1, 3, h, w])
-                .to_device(dev);
-            let pdr = Tensor::from_slice(&p.pdr).view([1, 2, h, w]).to_device(dev);
-            let lidar = Tensor::from_slice(&p.lidar_div100)
-                .view([1, 1, h, w])
-                .to_device(dev);
-            if self.use_refine {
-                let refine = nets.refine.as_ref().ok_or_else(|| {
-                    InferError::network(
-                        &p.name,
-                        fd_nn::NnError::InvalidInput("no RefineNet".into()),
-                    )
-                })?;
-                // The reference refiner: initial depth from image features only, refine maps,
-                // refine decoder on the fused features (cf. `FusionNets::refine_t`, whose
-                // ratio window is fixed to 192×640).
-                let fwd = nets
-                    .depth
-                    .forward_t(
-                        &DepthInput {
-                            color: &color,
-                            pdr: Some(&pdr),
-                            lidar_div100: None,
-                        },
-                        false,
-                    )
-                    .map_err(net_err)?;
-                let initial = nets.depth.decode_image_only(&fwd.image);
-                let normalised = match self.opts.refine_intrinsics {
-                    RefineIntrinsics::KittiNormalised => [0.58, 1.92, 0.5, 0.5],
-                    RefineIntrinsics::Camera => {
-                        let [fx, fy, cx, cy] = p.calib.intrinsics_px();
-                        let (nw, nh) = (p.native_size.width as f64, p.native_size.height as f64);
-                        [fx / nw, fy / nh, cx / nw, cy / nh]
-                    }
-                };
-                let inv_k = inv_k_per_scale(normalised, self.meta.input_hw, dev);
-                let maps = refine_maps(
-                    &initial.disp[0],
-                    &lidar,
-                    &pdr,
-                    &inv_k,
-                    ratio_window(self.meta.input_hw),
-                )
-                .map_err(net_err)?;
-                let pdr_features = fwd.pdr.as_ref().ok_or_else(|| {
-                    InferError::network(
-                        &p.name,
-                        fd_nn::NnError::InvalidInput("missing PDR features".into()),
-                    )
-                })?;
-                let fused = fwd.image.fused_sum(pdr_features);
-                let out = refine.forward(&fused, &maps.maps);
-                // The refined depth is trained to be metric (GDC distillation, no ×26).
-                Ok((out.disp[0].shallow_clone(), 1.0))
-            } else {
-                let fwd = nets
-                    .depth
-                    .forward_t(
-                        &DepthInput {
-                            color: &color,
-                            pdr: Some(&pdr),
-                            lidar_div100: Some(&lidar),
-                        },
-                        false,
-                    )
-                    .map_err(net_err)?;
-                Ok((
-                    fwd.out.disp[0].shallow_clone(),
-                    self.meta.preprocessing.metres_per_unit,
-                ))
-            }
-        })?;
-        let scaled =
-            tch::no_grad(|| disp_to_depth(&resize_bilinear(&disp, h, w), MIN_DEPTH, MAX_DEPTH).0);
+        let color = Tensor::from_slice(&p.color_chw)
+            .view([1, 3, h, w])
+            .to_device(dev);
+        let pdr = Tensor::from_slice(&p.pdr).view([1, 2, h, w]).to_device(dev);
+        let lidar = Tensor::from_slice(&p.lidar_div100)
+            .view([1, 1, h, w])
+            .to_device(dev);
+        let intrinsics = match self.opts.refine_intrinsics {
+            RefineIntrinsics::KittiNormalised => Intrinsics::KITTI,
+            RefineIntrinsics::Camera => Intrinsics::from_pixels(
+                p.calib.intrinsics_px(),
+                p.native_size.width,
+                p.native_size.height,
+            ),
+        };
+        let (output, mpu) = if self.use_refine {
+            // The refined depth is trained to be metric (GDC distillation, no ×26).
+            (ModelOutput::Refined, 1.0)
+        } else {
+            (ModelOutput::Stage1, self.meta.preprocessing.metres_per_unit)
+        };
+        let scaled = self
+            .model
+            .nets
+            .predict(
+                &ModelInput {
+                    color: &color,
+                    pdr: &pdr,
+                    lidar_div100: &lidar,
+                    intrinsics,
+                },
+                output,
+            )
+            .map_err(|e| InferError::network(&p.name, e))?;
         Ok((to_depth_map(&scaled)?, mpu))
     }
 
@@ -453,15 +363,13 @@ impl Predictor {
         mut timings: StageTimings,
     ) -> Result<Prediction, InferError> {
         let t = Instant::now();
-        let disp =
-            resize_bilinear_cv2(&disparity_net, p.native_size).map_err(|e| InferError::Frame {
-                frame: p.name.clone(),
-                reason: e.to_string(),
+        let depth_units =
+            depth_from_disparity(&disparity_net, p.native_size, 1.0).map_err(|e| {
+                InferError::Frame {
+                    frame: p.name.clone(),
+                    reason: e.to_string(),
+                }
             })?;
-        let mut depth_units = disp;
-        for v in depth_units.as_mut_slice() {
-            *v = 1.0 / *v;
-        }
         let scale = match self.opts.scale {
             DepthScale::Checkpoint => metres_per_unit,
             DepthScale::LidarMedian => {

@@ -22,7 +22,7 @@ use fd_kitti::depth_io::{read_depth_npy, read_depth_png, KITTI_DEPTH_MAX_M};
 use fd_kitti::object::{KittiObject, ObjectCalib, ObjectSplit};
 use fd_kitti::velodyne::read_bin;
 use fd_kitti::Camera;
-use fd_metrics::{disparity_to_depth, resize_bilinear_cv2};
+use fd_metrics::resize_bilinear_cv2;
 use fd_train::data::DataConfig;
 use fd_train::eval::{load_eval_frame, predict_disparity};
 use nalgebra::{Matrix3x4, Vector4};
@@ -121,9 +121,10 @@ fn preprocessing_and_network_equal_training_eval() {
         assert_eq!(mpu, meta.preprocessing.metres_per_unit);
         // Native depth by the evaluation's convention: cv2 resize of the disparity, invert, ×26.
         let out = pred.predict_prepared(prepared).unwrap();
-        let expected =
-            disparity_to_depth(&resize_bilinear_cv2(&eval_disp, ev.native_size).unwrap())
-                .scaled(mpu as f32);
+        let mut expected = resize_bilinear_cv2(&eval_disp, ev.native_size).unwrap();
+        for v in expected.as_mut_slice() {
+            *v = (1.0 / *v) * mpu as f32;
+        }
         assert_eq!(out.depth_m, expected);
         assert_eq!(out.depth_m.size(), f.drive.size);
         let t = out.timings;

@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("resize_bilinear_cv2_192x640", |b| {
         b.iter(|| resize_bilinear_cv2(&disp, gt.size()).unwrap())
     });
-    let depth = fd_metrics::disparity_to_depth(&resize_bilinear_cv2(&disp, gt.size()).unwrap());
+    let depth = fd_metrics::depth_from_disparity(&disp, gt.size(), 1.0).unwrap();
     g.bench_function("eigen_metrics_median", |b| {
         b.iter(|| eigen_metrics(&depth, &gt, None, &cfg).unwrap())
     });

@@ -5,7 +5,7 @@
 //! `[min, max]`, then the seven error measures with numpy's f32 arithmetic. The split result is
 //! the plain mean over images ([`crate::MetricsAccumulator`]).
 
-use fd_geom::DepthMap;
+use fd_geom::{DepthMap, ImageSize};
 use serde::{Deserialize, Serialize};
 
 use crate::crop::CropRule;
@@ -338,13 +338,24 @@ pub(crate) fn median_ratio(
     Ok(median_ref / median_pred)
 }
 
-/// Depth = 1 / disparity in f32, as the official scripts invert the resized scaled disparity.
-pub fn disparity_to_depth(disp: &DepthMap) -> DepthMap {
-    let mut depth = disp.clone();
+/// Metric depth at `size` from a scaled disparity of any size (the network's): cv2-bilinear
+/// resize of the disparity (the official evaluation path; none at equal size), then
+/// depth = (1 / disparity) × `metres_per_unit` in f32; a disparity ≤ 0 (no prediction) gives 0.
+/// The one disparity → metres rule of the project (evaluation, teacher, inference).
+pub fn depth_from_disparity(
+    disp: &DepthMap,
+    size: ImageSize,
+    metres_per_unit: f32,
+) -> Result<DepthMap, MetricsError> {
+    let mut depth = resize_bilinear_cv2(disp, size)?;
     for v in depth.as_mut_slice() {
-        *v = 1.0 / *v;
+        *v = if *v > 0.0 {
+            (1.0 / *v) * metres_per_unit
+        } else {
+            0.0
+        };
     }
-    depth
+    Ok(depth)
 }
 
 /// The official path from a network's scaled disparity (any size, e.g. 192×640): cv2-bilinear
@@ -355,8 +366,8 @@ pub fn eigen_metrics_from_disparity(
     lidar_m: Option<&DepthMap>,
     config: &EigenConfig,
 ) -> Result<ImageEval<EigenMetrics>, MetricsError> {
-    let disp = resize_bilinear_cv2(pred_disp, gt_depth_m.size())?;
-    eigen_metrics(&disparity_to_depth(&disp), gt_depth_m, lidar_m, config)
+    let depth = depth_from_disparity(pred_disp, gt_depth_m.size(), 1.0)?;
+    eigen_metrics(&depth, gt_depth_m, lidar_m, config)
 }
 
 #[cfg(test)]

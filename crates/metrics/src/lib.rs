@@ -28,7 +28,7 @@ pub use completion::{
 };
 pub use crop::{Crop, CropRule};
 pub use eigen::{
-    compute_eigen_errors, disparity_to_depth, eigen_metrics, eigen_metrics_from_disparity,
+    compute_eigen_errors, depth_from_disparity, eigen_metrics, eigen_metrics_from_disparity,
     lidar_median_ratio, EigenConfig, EigenMetrics, Scaling,
 };
 pub use error::MetricsError;

@@ -197,7 +197,8 @@ fn eigen_cv2_path_matches_official() {
 fn eigen_direct_path_with_overrides_matches_official() {
     let Some(fx) = load() else { return };
     let gt = fx.eigen_gt();
-    let depth = fd_metrics::disparity_to_depth(&fx.pred_disp_direct());
+    let direct = fx.pred_disp_direct();
+    let depth = fd_metrics::depth_from_disparity(&direct, direct.size(), 1.0).unwrap();
     for (case, scaling) in [
         (
             "direct_375x1242_with_overrides_median_scaling_on",

@@ -1,10 +1,13 @@
-//! Forward time of DepthNet (image + PDR encoders and the fused decoder) and of the RefineNet
-//! decoder (given fused features and the 6-channel maps) at 192×640, batch 1, eval mode, no
-//! grad; CPU unless `FUSIONDEPTH_DEVICE=cuda[:N]`. After criterion's figures it prints a
-//! min/median comparison (3 alternating rounds of 10 runs) with the same networks in PyTorch (benches/torch_forward.py) when the
-//! project's torch Python (`.venv-torch`, scripts/setup-torch.sh) is present.
+//! Inference time per frame at 192×640, batch 1, of what `infer`, `eval --model` and the teacher
+//! run ([`FusionNets::predict`]): stage 1 (image + PDR encoders, fused decoder) and stage 2
+//! (encoders, image-only initial depth, refine maps, RefineNet decoder); plus the full DepthNet
+//! forward (all four heads, as training runs it). CPU unless `FUSIONDEPTH_DEVICE=cuda[:N]`.
+//! After criterion's figures it prints a min/median comparison (3 alternating rounds of 10
+//! runs) with the same work in PyTorch (benches/torch_forward.py: the official inference, all
+//! heads decoded) when the project's torch Python (`.venv-torch`, scripts/setup-torch.sh) is
+//! present, with the load average before and after.
 //!
-//! `cargo bench -p fd-nn --bench forward`
+//! `cargo bench -p fd-nn --bench forward`; threads from `FUSIONDEPTH_BENCH_THREADS`.
 
 use std::path::Path;
 use std::process::Command;
@@ -12,7 +15,7 @@ use std::time::Instant;
 
 use criterion::Criterion;
 use fd_nn::nets::DepthInput;
-use fd_nn::{Architecture, Features, FusionModel, PerScale};
+use fd_nn::{Architecture, FusionModel, Intrinsics, ModelInput, ModelOutput};
 use tch::{Device, Kind, Tensor};
 
 const H: i64 = 192;
@@ -24,8 +27,7 @@ struct Setup {
     model: FusionModel,
     color: Tensor,
     pdr: Tensor,
-    fused: Features,
-    maps: PerScale<Tensor>,
+    lidar_div100: Tensor,
     device: Device,
 }
 
@@ -45,27 +47,15 @@ fn setup() -> Setup {
     };
     let model = FusionModel::new(arch, device);
     let opts = (Kind::Float, device);
-    let color = Tensor::rand([1, 3, H, W], opts);
-    let pdr = Tensor::rand([1, 2, H, W], opts);
-    let fwd = tch::no_grad(|| {
-        model.nets.depth.forward_t(
-            &DepthInput {
-                color: &color,
-                pdr: Some(&pdr),
-                lidar_div100: None,
-            },
-            false,
-        )
-    })
-    .expect("depth forward");
-    let fused = fwd.image.fused_sum(fwd.pdr.as_ref().expect("PDR features"));
-    let maps = std::array::from_fn(|s| Tensor::rand([1, 6, H >> s, W >> s], opts));
+    // A sparse map as dense as 4 beams at 192×640 (about 2 % of the pixels), 5 to 80 m.
+    let returns = Tensor::rand([1, 1, H, W], opts)
+        .lt(0.02)
+        .to_kind(Kind::Float);
     Setup {
         model,
-        color,
-        pdr,
-        fused,
-        maps,
+        color: Tensor::rand([1, 3, H, W], opts),
+        pdr: Tensor::rand([1, 2, H, W], opts),
+        lidar_div100: (Tensor::rand([1, 1, H, W], opts) * 0.75 + 0.05) * returns,
         device,
     }
 }
@@ -76,7 +66,19 @@ fn sync(device: Device) {
     }
 }
 
-fn depthnet(s: &Setup) {
+fn predict(s: &Setup, output: ModelOutput) {
+    let input = ModelInput {
+        color: &s.color,
+        pdr: &s.pdr,
+        lidar_div100: &s.lidar_div100,
+        intrinsics: Intrinsics::KITTI,
+    };
+    let out = s.model.nets.predict(&input, output).expect("predict");
+    drop(out);
+    sync(s.device);
+}
+
+fn full_forward(s: &Setup) {
     let out = tch::no_grad(|| {
         s.model.nets.depth.forward_t(
             &DepthInput {
@@ -88,13 +90,6 @@ fn depthnet(s: &Setup) {
         )
     })
     .expect("depth forward");
-    drop(out);
-    sync(s.device);
-}
-
-fn refinenet(s: &Setup) {
-    let refine = s.model.nets.refine.as_ref().expect("refine net");
-    let out = tch::no_grad(|| refine.forward(&s.fused, &s.maps));
     drop(out);
     sync(s.device);
 }
@@ -123,7 +118,7 @@ fn torch_python() -> Option<std::path::PathBuf> {
 
 /// `(min, median)` ms.
 type MinMedian = (f64, f64);
-/// PyTorch's DepthNet and RefineNet timings and its version.
+/// PyTorch's stage-1 and stage-2 timings and its version.
 type TorchTimings = (MinMedian, MinMedian, String);
 
 /// PyTorch's timings, when its Python is present.
@@ -144,8 +139,8 @@ fn torch_timings(threads: i32) -> Option<TorchTimings> {
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
     let pair = |k: &str| Some((j[k]["min"].as_f64()?, j[k]["median"].as_f64()?));
     Some((
-        pair("depthnet_ms")?,
-        pair("refinenet_ms")?,
+        pair("stage1_ms")?,
+        pair("stage2_ms")?,
         j["torch"].as_str()?.to_owned(),
     ))
 }
@@ -155,16 +150,24 @@ fn best(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     (a.0.min(b.0), a.1.min(b.1))
 }
 
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
 fn compare(s: &Setup) {
     let threads = tch::get_num_threads();
+    let load_before = load_average();
     // Alternate tch and PyTorch in a few rounds so a burst of other load on a shared machine
     // does not land on one side only.
     let inf = (f64::INFINITY, f64::INFINITY);
-    let (mut depth, mut refine) = (inf, inf);
+    let (mut stage1, mut stage2, mut full) = (inf, inf, inf);
     let mut torch: Option<TorchTimings> = None;
     for _ in 0..ROUNDS {
-        depth = best(depth, timings_ms(|| depthnet(s)));
-        refine = best(refine, timings_ms(|| refinenet(s)));
+        stage1 = best(stage1, timings_ms(|| predict(s, ModelOutput::Stage1)));
+        stage2 = best(stage2, timings_ms(|| predict(s, ModelOutput::Refined)));
+        full = best(full, timings_ms(|| full_forward(s)));
         if s.device == Device::Cpu {
             if let Some((d, r, v)) = torch_timings(threads) {
                 torch = Some(match torch {
@@ -175,18 +178,22 @@ fn compare(s: &Setup) {
         }
     }
     println!(
-        "\nforward at {H}×{W}, batch 1, {:?}, {threads} threads, best of {ROUNDS} rounds × {RUNS} runs (min / median ms):",
-        s.device
+        "\ninference at {H}×{W}, batch 1, {:?}, {threads} threads, best of {ROUNDS} rounds × {RUNS} runs (min / median ms), load average {load_before} → {}:",
+        s.device,
+        load_average()
     );
     match torch {
         Some((d, r, version)) => {
             println!(
-                "  {:10} {:>18} {:>18} {:>12}",
+                "  {:24} {:>18} {:>18} {:>12}",
                 "", "tch", "PyTorch", "ratio(min)"
             );
-            for (name, ours, py) in [("DepthNet", depth, d), ("RefineNet", refine, r)] {
+            for (name, ours, py) in [
+                ("stage 1 (predict)", stage1, d),
+                ("stage 2 (predict)", stage2, r),
+            ] {
                 println!(
-                    "  {name:10} {:>8.1} / {:>7.1} {:>8.1} / {:>7.1} {:>12.2}",
+                    "  {name:24} {:>8.1} / {:>7.1} {:>8.1} / {:>7.1} {:>12.2}",
                     ours.0,
                     ours.1,
                     py.0,
@@ -194,11 +201,19 @@ fn compare(s: &Setup) {
                     ours.0 / py.0
                 );
             }
+            println!(
+                "  {:24} {:>8.1} / {:>7.1}",
+                "DepthNet, all heads", full.0, full.1
+            );
             println!("  (PyTorch {version} from .venv-torch, same threads; ratio = tch / PyTorch)");
         }
         None => {
-            for (name, ours) in [("DepthNet", depth), ("RefineNet", refine)] {
-                println!("  {name:10} {:>8.1} / {:>7.1}", ours.0, ours.1);
+            for (name, ours) in [
+                ("stage 1 (predict)", stage1),
+                ("stage 2 (predict)", stage2),
+                ("DepthNet, all heads", full),
+            ] {
+                println!("  {name:24} {:>8.1} / {:>7.1}", ours.0, ours.1);
             }
             println!(
                 "  (no PyTorch comparison: needs CPU and .venv-torch from scripts/setup-torch.sh)"
@@ -211,9 +226,14 @@ fn main() {
     let s = setup();
     let mut c = Criterion::default().sample_size(10).configure_from_args();
     {
-        let mut g = c.benchmark_group("forward_192x640_b1");
-        g.bench_function("depthnet", |b| b.iter(|| depthnet(&s)));
-        g.bench_function("refinenet", |b| b.iter(|| refinenet(&s)));
+        let mut g = c.benchmark_group("inference_192x640_b1");
+        g.bench_function("stage1_predict", |b| {
+            b.iter(|| predict(&s, ModelOutput::Stage1))
+        });
+        g.bench_function("stage2_predict", |b| {
+            b.iter(|| predict(&s, ModelOutput::Refined))
+        });
+        g.bench_function("depthnet_all_heads", |b| b.iter(|| full_forward(&s)));
         g.finish();
     }
     c.final_summary();

@@ -1,6 +1,13 @@
-"""PyTorch counterpart of crates/nn/benches/forward.rs: the same networks (written from the
-architecture description in shared/reference, not from the reference code), the same input sizes,
-eval mode, no_grad; prints one JSON line with min and median milliseconds.
+"""PyTorch counterpart of crates/nn/benches/forward.rs: the same networks and the same inference
+work the official code does (written from the architecture description, not from the reference
+code), the same input sizes, eval mode, no_grad; prints one JSON line with min and median
+milliseconds.
+
+- stage1: image and PDR encoders, the fused depth decoder (all four heads, as the official
+  DepthDecoder computes them).
+- stage2: the official refiner's inference: both encoders, the depth decoder on the image
+  features alone, the 6-channel refine maps (LiDAR median ratio over the Garg window, max-pooled
+  disparity, back-projected x/y/z, pooled PDR), the deep refine decoder on the fused features.
 
   torch_forward.py THREADS HEIGHT WIDTH RUNS
 """
@@ -83,6 +90,47 @@ class Decoder(nn.Module):
         return out
 
 
+def max_pool_times(x, times):
+    for _ in range(times):
+        x = F.max_pool2d(x, 2, 2, ceil_mode=True)
+    return x
+
+
+def backproject(depth, inv_k):
+    b, _, h, w = depth.shape
+    v, u = torch.meshgrid(torch.arange(h, dtype=depth.dtype), torch.arange(w, dtype=depth.dtype), indexing="ij")
+    pix = torch.stack([u.flatten(), v.flatten(), torch.ones(h * w, dtype=depth.dtype)], 0)
+    rays = inv_k[:, :3, :3] @ pix
+    return (depth.view(b, 1, h * w) * rays).view(b, 3, h, w)
+
+
+def inv_k_at(h, w, s):
+    fx, fy, cx, cy = 0.58 * (w >> s), 1.92 * (h >> s), 0.5 * (w >> s), 0.5 * (h >> s)
+    k = torch.tensor([[fx, 0, cx, 0], [0, fy, cy, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=torch.float64)
+    return torch.linalg.inv(k).float().unsqueeze(0)
+
+
+def refine_maps(disp0, lidar_div100, pdr, inv_k):
+    b, _, h, w = disp0.shape
+    r0, r1 = 78 * h // 192, 190 * h // 192
+    c0, c1 = 23 * w // 640, 617 * w // 640
+    window = torch.zeros_like(lidar_div100, dtype=torch.bool)
+    window[:, :, r0:r1, c0:c1] = True
+    mask = (lidar_div100 > 0) & window
+    lidar_median = torch.median(lidar_div100[mask] * 100)
+    maps = []
+    for s in range(4):
+        disp_s = max_pool_times(disp0, s)
+        hs, ws = disp_s.shape[2:]
+        depth = 1 / (0.01 + 9.99 * F.interpolate(disp_s, [h, w], mode="bilinear", align_corners=False))
+        depth = depth * (lidar_median / torch.median(depth[mask]))
+        disp_ch = (F.interpolate(1 / depth, [hs, ws], mode="bilinear", align_corners=False) - 0.01) / 9.9
+        xyz = backproject(max_pool_times(depth, s), inv_k[s])
+        xyz_n = torch.cat([xyz[:, :1] / 30, xyz[:, 1:2] / 2, (xyz[:, 2:] - 40) / 40], 1)
+        maps.append(torch.cat([disp_ch, xyz_n, max_pool_times(pdr, s)], 1))
+    return maps
+
+
 def timings_ms(fn, runs):
     for _ in range(3):
         fn()
@@ -102,12 +150,23 @@ def main():
     enc, pdr_enc, dec = Encoder(3).eval(), Encoder(2).eval(), Decoder().eval()
     refine = Decoder(deep=True, maps=6).eval()
     color, pdr = torch.rand(1, 3, h, w), torch.rand(1, 2, h, w)
+    # A sparse map as dense as 4 beams at 192x640 (about 2 % of the pixels), 5 to 80 m.
+    lidar_div100 = (torch.rand(1, 1, h, w) * 0.75 + 0.05) * (torch.rand(1, 1, h, w) < 0.02).float()
+    inv_k = [inv_k_at(h, w, s) for s in range(4)]
+
+    def stage1():
+        return dec([a + b for a, b in zip(enc(color), pdr_enc(pdr))])[0]
+
+    def stage2():
+        image, beam = enc(color), pdr_enc(pdr)
+        initial = dec(image)[0]
+        maps = refine_maps(initial, lidar_div100, pdr, inv_k)
+        return refine([a + b for a, b in zip(image, beam)], maps)[0]
+
     with torch.no_grad():
-        fused = [a + b for a, b in zip(enc(color), pdr_enc(pdr))]
-        maps = [torch.rand(1, 6, h >> s, w >> s) for s in range(4)]
-        depth_ms = timings_ms(lambda: dec([a + b for a, b in zip(enc(color), pdr_enc(pdr))]), runs)
-        refine_ms = timings_ms(lambda: refine(fused, maps), runs)
-    print(json.dumps({"torch": torch.__version__, "threads": threads, "depthnet_ms": depth_ms, "refinenet_ms": refine_ms}))
+        stage1_ms = timings_ms(stage1, runs)
+        stage2_ms = timings_ms(stage2, runs)
+    print(json.dumps({"torch": torch.__version__, "threads": threads, "stage1_ms": stage1_ms, "stage2_ms": stage2_ms}))
 
 
 if __name__ == "__main__":

@@ -157,6 +157,30 @@ impl DepthDecoder {
         maps: Option<&PerScale<Tensor>>,
         scale0_extra: Option<&Tensor>,
     ) -> DepthOut {
+        let disp = self.decode(features, maps, scale0_extra, true);
+        let disp = disp.map(|d| d.unwrap_or_else(|| unreachable!("all four scales are decoded")));
+        DepthOut { disp }
+    }
+
+    /// The scale-0 disparity `[B,1,H,W]` alone (the heads of scales 1–3 are skipped): what
+    /// inference reads. Equal to [`Self::forward`]'s `disp[0]`.
+    pub fn forward_finest(
+        &self,
+        features: &Features,
+        maps: Option<&PerScale<Tensor>>,
+        scale0_extra: Option<&Tensor>,
+    ) -> Tensor {
+        let [d0, ..] = self.decode(features, maps, scale0_extra, false);
+        d0.unwrap_or_else(|| unreachable!("scale 0 is always decoded"))
+    }
+
+    fn decode(
+        &self,
+        features: &Features,
+        maps: Option<&PerScale<Tensor>>,
+        scale0_extra: Option<&Tensor>,
+        coarse_heads: bool,
+    ) -> [Option<Tensor>; 4] {
         let mut x = features.f[4].shallow_clone();
         let mut disp: [Option<Tensor>; 4] = Default::default();
         for stage in (0..5).rev() {
@@ -172,7 +196,7 @@ impl DepthDecoder {
             }
             x = Tensor::cat(&parts, 1);
             x = self.upconvs[stage][1].forward(&x);
-            if stage <= 3 {
+            if stage == 0 || (coarse_heads && stage <= 3) {
                 let head_in = match (stage, scale0_extra) {
                     (0, Some(extra)) => Tensor::cat(&[x.shallow_clone(), extra.shallow_clone()], 1),
                     _ => x.shallow_clone(),
@@ -180,8 +204,7 @@ impl DepthDecoder {
                 disp[stage] = Some(self.dispconvs[stage].forward(&head_in).sigmoid());
             }
         }
-        let disp = disp.map(|d| d.unwrap_or_else(|| unreachable!("all four scales are decoded")));
-        DepthOut { disp }
+        disp
     }
 }
 

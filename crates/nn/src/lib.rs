@@ -13,6 +13,7 @@ pub mod decoder;
 pub mod device;
 mod error;
 pub mod geometry;
+pub mod intrinsics;
 pub mod layers;
 pub mod nets;
 pub mod pose;
@@ -26,7 +27,10 @@ pub use decoder::{DepthDecoder, DepthOut};
 pub use device::parse_device;
 pub use error::NnError;
 pub use geometry::{disp_to_depth, lower_median};
-pub use nets::{Architecture, DepthInput, DepthNet, Fusion, FusionNets, RefineNet};
+pub use intrinsics::Intrinsics;
+pub use nets::{
+    Architecture, DepthInput, DepthNet, Fusion, FusionNets, ModelInput, ModelOutput, RefineNet,
+};
 pub use pose::{PoseNet, RelPose, SourcePoses};
 pub use resnet::{Backbone, Features, ResnetEncoder};
 

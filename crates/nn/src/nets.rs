@@ -5,6 +5,8 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
 
 use crate::decoder::{DecoderConfig, DepthDecoder, DepthOut};
+use crate::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
+use crate::intrinsics::Intrinsics;
 use crate::pose::PoseNet;
 use crate::refine::{refine_maps, RatioWindow, RefineMaps};
 use crate::resnet::{Backbone, Features, ResnetEncoder};
@@ -192,8 +194,13 @@ impl DepthNet {
         Ok((b, h, w))
     }
 
-    /// Encodes and decodes; `train` selects BatchNorm batch statistics.
-    pub fn forward_t(&self, input: &DepthInput, train: bool) -> Result<DepthForward, NnError> {
+    /// The encoders alone: image features (of the concatenated input for input-level fusion)
+    /// and, for [`Fusion::Feature`], the PDR features; `train` selects BatchNorm batch statistics.
+    pub fn encode_t(
+        &self,
+        input: &DepthInput,
+        train: bool,
+    ) -> Result<(Features, Option<Features>), NnError> {
         self.validate(input)?;
         let pdr = input.pdr;
         let image_in = match self.fusion {
@@ -206,15 +213,35 @@ impl DepthNet {
             Some(enc) => Some(enc.forward_t(required(pdr)?, train)),
             None => None,
         };
+        Ok((image, pdr_features))
+    }
+
+    /// Encodes and decodes; `train` selects BatchNorm batch statistics.
+    pub fn forward_t(&self, input: &DepthInput, train: bool) -> Result<DepthForward, NnError> {
+        let (image, pdr_features) = self.encode_t(input, train)?;
         let out = match &pdr_features {
             Some(p) => self.decoder.forward(&image.fused_sum(p), None, None),
-            None if self.fusion == Fusion::Output => self.decoder.forward(&image, None, pdr),
+            None if self.fusion == Fusion::Output => self.decoder.forward(&image, None, input.pdr),
             None => self.decoder.forward(&image, None, None),
         };
         Ok(DepthForward {
             image,
             pdr: pdr_features,
             out,
+        })
+    }
+
+    /// The scale-0 sigmoid disparity `[B,1,H,W]` only (eval-mode BatchNorm): what inference
+    /// reads, without the coarser heads or kept features. Equal to `forward_t(input, false)`'s
+    /// `out.disp[0]`.
+    pub fn predict_disp0(&self, input: &DepthInput) -> Result<Tensor, NnError> {
+        let (image, pdr_features) = self.encode_t(input, false)?;
+        Ok(match &pdr_features {
+            Some(p) => self.decoder.forward_finest(&image.fused_sum(p), None, None),
+            None if self.fusion == Fusion::Output => {
+                self.decoder.forward_finest(&image, None, input.pdr)
+            }
+            None => self.decoder.forward_finest(&image, None, None),
         })
     }
 
@@ -265,13 +292,16 @@ pub struct RefineInput<'a> {
     pub lidar_div100: &'a Tensor,
     /// Inverse intrinsics per scale, `[B,4,4]` or `[4,4]`.
     pub inv_k: &'a PerScale<Tensor>,
+    /// Where the LiDAR/prediction median ratio of the refine maps is taken
+    /// ([`RatioWindow::for_input`] of the input size).
+    pub window: RatioWindow,
 }
 
 /// What the stage-2 forward computed.
 #[derive(Debug)]
 pub struct RefineForward {
-    /// The stage-1 decoder output used as the initial depth (image-only features).
-    pub initial: DepthOut,
+    /// The image-only stage-1 scale-0 disparity `[B,1,H,W]` the refine maps start from.
+    pub initial_disp0: Tensor,
     /// The 6-channel maps.
     pub maps: RefineMaps,
     /// The refined disparities.
@@ -304,9 +334,7 @@ impl FusionNets {
         }
     }
 
-    /// The stage-2 forward as the reference refiner runs it: image-only initial disparity,
-    /// refine maps (window [`RatioWindow::GARG_192X640`]), fused features, refine decoder.
-    pub fn refine_t(&self, input: &RefineInput, train: bool) -> Result<RefineForward, NnError> {
+    fn refine_net(&self) -> Result<&RefineNet, NnError> {
         let refine = self
             .refine
             .as_ref()
@@ -316,30 +344,124 @@ impl FusionNets {
                 "RefineNet needs the feature-fusion DepthNet (image and PDR encoders)".into(),
             ));
         }
-        let fwd = self.depth.forward_t(
-            &DepthInput {
-                color: input.color,
-                pdr: Some(input.pdr),
-                lidar_div100: None,
-            },
-            train,
-        )?;
-        let initial = self.depth.decode_image_only(&fwd.image);
-        let maps = refine_maps(
-            &initial.disp[0],
-            input.lidar_div100,
-            input.pdr,
-            input.inv_k,
-            RatioWindow::GARG_192X640,
-        )?;
-        let pdr_features = fwd
-            .pdr
-            .as_ref()
-            .ok_or_else(|| NnError::InvalidInput("missing PDR features".into()))?;
-        let fused = fwd.image.fused_sum(pdr_features);
-        let out = refine.forward(&fused, &maps.maps);
-        Ok(RefineForward { initial, maps, out })
+        Ok(refine)
     }
+
+    /// The frozen stage-1 part of the stage-2 forward, as the reference refiner runs it: the
+    /// encoders (eval-mode BatchNorm, no autograd), the initial disparity from the image
+    /// features alone, the refine maps, and the fused features. The fused stage-1 decoder
+    /// does not run: nothing in stage 2 reads it.
+    pub fn refine_start(&self, input: &RefineInput) -> Result<RefineStart, NnError> {
+        self.refine_net()?;
+        tch::no_grad(|| {
+            let (image, pdr_features) = self.depth.encode_t(
+                &DepthInput {
+                    color: input.color,
+                    pdr: Some(input.pdr),
+                    lidar_div100: None,
+                },
+                false,
+            )?;
+            let pdr_features =
+                pdr_features.ok_or_else(|| NnError::InvalidInput("missing PDR features".into()))?;
+            let initial_disp0 = self.depth.decoder.forward_finest(&image, None, None);
+            let maps = refine_maps(
+                &initial_disp0,
+                input.lidar_div100,
+                input.pdr,
+                input.inv_k,
+                input.window,
+            )?;
+            Ok(RefineStart {
+                fused: image.fused_sum(&pdr_features),
+                initial_disp0,
+                maps,
+            })
+        })
+    }
+
+    /// The stage-2 forward: [`Self::refine_start`], then the RefineNet decoder (with autograd
+    /// when it is enabled: the stage-2 trainer learns through it).
+    pub fn refine_t(&self, input: &RefineInput) -> Result<RefineForward, NnError> {
+        let refine = self.refine_net()?;
+        let start = self.refine_start(input)?;
+        let out = refine.forward(&start.fused, &start.maps.maps);
+        Ok(RefineForward {
+            initial_disp0: start.initial_disp0,
+            maps: start.maps,
+            out,
+        })
+    }
+
+    /// The model's depth for prepared inputs (eval mode, no autograd): the scaled disparity
+    /// `[B,1,H,W]` at network resolution (`disp_to_depth`'s first output, 0.01…10), in
+    /// 1/stage-1 units for [`ModelOutput::Stage1`] and 1/metres for [`ModelOutput::Refined`].
+    pub fn predict(&self, input: &ModelInput, output: ModelOutput) -> Result<Tensor, NnError> {
+        tch::no_grad(|| {
+            let disp0 = match output {
+                ModelOutput::Stage1 => self.depth.predict_disp0(&DepthInput {
+                    color: input.color,
+                    pdr: Some(input.pdr),
+                    lidar_div100: Some(input.lidar_div100),
+                })?,
+                ModelOutput::Refined => {
+                    let refine = self.refine_net()?;
+                    let s = input.color.size();
+                    if s.len() != 4 {
+                        return Err(NnError::InvalidInput(format!(
+                            "color has shape {s:?}, expected [B,3,H,W]"
+                        )));
+                    }
+                    let hw = [s[2] as usize, s[3] as usize];
+                    let inv_k = input.intrinsics.inv_k_per_scale(hw, input.color.device());
+                    let start = self.refine_start(&RefineInput {
+                        color: input.color,
+                        pdr: input.pdr,
+                        lidar_div100: input.lidar_div100,
+                        inv_k: &inv_k,
+                        window: RatioWindow::for_input(hw),
+                    })?;
+                    refine
+                        .decoder
+                        .forward_finest(&start.fused, Some(&start.maps.maps), None)
+                }
+            };
+            Ok(disp_to_depth(&disp0, MIN_DEPTH, MAX_DEPTH).0)
+        })
+    }
+}
+
+/// Inputs of [`FusionNets::predict`] at network resolution (`[B,C,H,W]`, H and W multiples of 32).
+#[derive(Debug, Clone, Copy)]
+pub struct ModelInput<'a> {
+    /// RGB in [0, 1], `[B,3,H,W]`.
+    pub color: &'a Tensor,
+    /// PDR `[B,2,H,W]` (depth in metres/100, confidence).
+    pub pdr: &'a Tensor,
+    /// Sparse LiDAR depth in metres/100 `[B,1,H,W]` (0 = no return).
+    pub lidar_div100: &'a Tensor,
+    /// Intrinsics the refine maps are back-projected with (stage 2 only).
+    pub intrinsics: Intrinsics,
+}
+
+/// Which depth [`FusionNets::predict`] returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelOutput {
+    /// The stage-1 fused DepthNet (network units: × the checkpoint's metres per unit).
+    Stage1,
+    /// The stage-2 RefineNet (metres).
+    Refined,
+}
+
+/// The frozen stage-1 part of a stage-2 forward ([`FusionNets::refine_start`]).
+#[derive(Debug)]
+pub struct RefineStart {
+    /// The image-only stage-1 scale-0 disparity `[B,1,H,W]` the refine maps start from.
+    pub initial_disp0: Tensor,
+    /// The 6-channel maps.
+    pub maps: RefineMaps,
+    /// Image + PDR features, the RefineNet decoder's input.
+    pub fused: Features,
 }
 
 #[cfg(test)]
@@ -390,5 +512,65 @@ mod tests {
             let changed = !out.out.disp[0].equal(&out2.out.disp[0]);
             assert_eq!(changed, fusion != Fusion::ImageOnly, "{fusion:?}");
         }
+    }
+
+    #[test]
+    fn predict_equals_the_full_forward_bit_for_bit() {
+        let opts = (Kind::Float, Device::Cpu);
+        tch::manual_seed(1);
+        let (h, w) = (64, 192);
+        let color = Tensor::rand([1, 3, h, w], opts);
+        let pdr = Tensor::rand([1, 2, h, w], opts);
+        // Sparse LiDAR: one pixel in 8 has a return between 5 and 40 m.
+        let keep = Tensor::rand([1, 1, h, w], opts).lt(0.125);
+        let lidar = (Tensor::rand([1, 1, h, w], opts) * 0.35 + 0.05) * keep.to_kind(Kind::Float);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let nets = FusionNets::new(&vs.root(), Architecture::default());
+        let input = ModelInput {
+            color: &color,
+            pdr: &pdr,
+            lidar_div100: &lidar,
+            intrinsics: Intrinsics::KITTI,
+        };
+        let full = tch::no_grad(|| {
+            nets.depth.forward_t(
+                &DepthInput {
+                    color: &color,
+                    pdr: Some(&pdr),
+                    lidar_div100: Some(&lidar),
+                },
+                false,
+            )
+        })
+        .unwrap();
+        let stage1 = nets.predict(&input, ModelOutput::Stage1).unwrap();
+        // The former inference path: full forward, bilinear resize to the input size, scaling.
+        let old_path = |disp0: &Tensor| {
+            disp_to_depth(
+                &crate::layers::resize_bilinear(disp0, h, w),
+                MIN_DEPTH,
+                MAX_DEPTH,
+            )
+            .0
+        };
+        assert!(stage1.equal(&old_path(&full.out.disp[0])), "stage 1");
+
+        let inv_k = Intrinsics::KITTI.inv_k_per_scale([h as usize, w as usize], Device::Cpu);
+        let refined = tch::no_grad(|| {
+            nets.refine_t(&RefineInput {
+                color: &color,
+                pdr: &pdr,
+                lidar_div100: &lidar,
+                inv_k: &inv_k,
+                window: RatioWindow::for_input([h as usize, w as usize]),
+            })
+        })
+        .unwrap();
+        // The refine maps start from the image-only decode, not the fused one.
+        let image_only = tch::no_grad(|| nets.depth.decode_image_only(&full.image));
+        assert!(refined.initial_disp0.equal(&image_only.disp[0]));
+        let stage2 = nets.predict(&input, ModelOutput::Refined).unwrap();
+        assert!(stage2.equal(&old_path(&refined.out.disp[0])), "stage 2");
+        assert!(!stage2.equal(&stage1));
     }
 }

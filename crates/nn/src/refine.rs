@@ -8,7 +8,7 @@ use crate::layers::{max_pool2x_times, resize_bilinear};
 use crate::{NnError, PerScale};
 
 /// Rows/cols (half-open) of the LiDAR-ratio window. The reference hard-codes the 192×640 Garg
-/// crop and uses it unchanged at other resolutions (clipped to the image).
+/// crop and uses it unchanged at other resolutions; [`RatioWindow::for_input`] scales it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RatioWindow {
     /// `[start, end)` rows.
@@ -23,6 +23,17 @@ impl RatioWindow {
         rows: (78, 190),
         cols: (23, 617),
     };
+
+    /// [`Self::GARG_192X640`] scaled to an `input_hw` input (integer division; exact at 192×640),
+    /// so that the ratio is taken over the same part of the scene at every network resolution.
+    pub fn for_input(input_hw: [usize; 2]) -> RatioWindow {
+        let [h, w] = input_hw.map(|d| d as i64);
+        let g = Self::GARG_192X640;
+        RatioWindow {
+            rows: (g.rows.0 * h / 192, g.rows.1 * h / 192),
+            cols: (g.cols.0 * w / 640, g.cols.1 * w / 640),
+        }
+    }
 }
 
 /// The refine maps and the LiDAR ratios they used.
@@ -87,8 +98,14 @@ pub fn refine_maps(
 
     let mut maps: Vec<Tensor> = Vec::with_capacity(4);
     let mut ratios = [0f32; 4];
+    // Pooled once per level from the previous one: the same values as pooling s times.
+    let mut disp_s = disp0.shallow_clone();
+    let mut pdr_s = pdr.shallow_clone();
     for s in 0..4 {
-        let disp_s = max_pool2x_times(disp0, s);
+        if s > 0 {
+            disp_s = max_pool2x_times(&disp_s, 1);
+            pdr_s = max_pool2x_times(&pdr_s, 1);
+        }
         let (hs, ws) = (disp_s.size()[2], disp_s.size()[3]);
         let depth = depth_from_disp(&resize_bilinear(&disp_s, h, w));
         let ratio = lidar_m_median / lower_median(&depth.masked_select(&mask))?;
@@ -104,7 +121,7 @@ pub fn refine_maps(
             ],
             1,
         );
-        maps.push(Tensor::cat(&[disp_ch, xyz_n, max_pool2x_times(pdr, s)], 1));
+        maps.push(Tensor::cat(&[disp_ch, xyz_n, pdr_s.shallow_clone()], 1));
     }
     let maps: PerScale<Tensor> = match maps.try_into() {
         Ok(m) => m,
@@ -115,4 +132,20 @@ pub fn refine_maps(
         lidar_ratio: ratios,
         lidar_count,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ratio_window_is_the_reference_one_at_192x640_and_scales() {
+        assert_eq!(
+            RatioWindow::for_input([192, 640]),
+            RatioWindow::GARG_192X640
+        );
+        let w = RatioWindow::for_input([64, 192]);
+        assert_eq!(w.rows, (26, 63));
+        assert_eq!(w.cols, (6, 185));
+    }
 }

@@ -196,15 +196,13 @@ fn refine_maps_and_outputs_match() {
             let model = official_model_in(&dir, precision);
             let x = inputs(&dir, kind_of(precision));
             let fwd = tch::no_grad(|| {
-                model.nets.refine_t(
-                    &RefineInput {
-                        color: &x.color[1],
-                        pdr: &x.pdr[1],
-                        lidar_div100: &x.lidar_div100,
-                        inv_k: &x.inv_k,
-                    },
-                    false,
-                )
+                model.nets.refine_t(&RefineInput {
+                    color: &x.color[1],
+                    pdr: &x.pdr[1],
+                    lidar_div100: &x.lidar_div100,
+                    inv_k: &x.inv_k,
+                    window: fd_nn::refine::RatioWindow::GARG_192X640,
+                })
             })
             .unwrap();
             // A count of sparse pixels in the crop: exact in either precision.

@@ -11,7 +11,6 @@ use std::time::Instant;
 use fd_nn::nets::DepthInput;
 use fd_nn::{Architecture, FusionModel};
 use fd_train::adam::Adam;
-use fd_train::data::{intrinsics_at, KITTI_NORMALISED_K};
 use fd_train::{stage1_forward, GridConvention, LossConfig, PerFrame, TrainBatch};
 use tch::{Device, Kind, Tensor};
 
@@ -64,7 +63,7 @@ fn random_batch(b: i64, h: i64, w: i64, device: Device) -> TrainBatch {
         .to_kind(Kind::Float);
     let lidar_div100 = (Tensor::rand([b, 1, h, w], opts) * 0.75 + 0.05) * mask;
     let kmat = |s: usize, inverse: bool| {
-        let (k, inv) = intrinsics_at(KITTI_NORMALISED_K, [h as usize, w as usize], s);
+        let (k, inv) = fd_nn::Intrinsics::KITTI.pixel_matrices([h as usize, w as usize], s);
         Tensor::from_slice(if inverse { &inv } else { &k })
             .view([1, 4, 4])
             .repeat([b, 1, 1])

@@ -32,7 +32,7 @@ use fd_geom::{
 use fd_kitti::completion::{k_of_projection, CompletionDataset, CompletionFrame, CropWindow};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
-use fd_nn::{LidarInput, PerScale};
+use fd_nn::{Intrinsics, LidarInput, PerScale};
 
 use crate::batch::{PerFrame, TrainBatch};
 use crate::TrainError;
@@ -98,9 +98,6 @@ pub struct DataConfig {
     pub prefetch: usize,
 }
 
-/// monodepth2's normalised KITTI intrinsics (`KITTIDataset.K`).
-pub const KITTI_NORMALISED_K: [f64; 4] = [0.58, 1.92, 0.5, 0.5];
-
 impl Default for DataConfig {
     fn default() -> Self {
         Self {
@@ -113,7 +110,7 @@ impl Default for DataConfig {
             lidar_alignment: LidarAlignment::Pad,
             pdr_mode: PdrMode::Stencil,
             pdr_window: None,
-            intrinsics: KITTI_NORMALISED_K,
+            intrinsics: Intrinsics::KITTI.normalised,
             workers: 0,
             prefetch: 2,
         }
@@ -143,41 +140,6 @@ impl DataConfig {
         }
         Ok(())
     }
-}
-
-/// Pixel intrinsics `[4,4]` (row-major) at `scale` for an input of `[h, w]`: row 0 × W/2^s,
-/// row 1 × H/2^s (integer division as the reference), and their inverse.
-pub fn intrinsics_at(
-    normalised: [f64; 4],
-    input_hw: [usize; 2],
-    scale: usize,
-) -> ([f32; 16], [f32; 16]) {
-    let w = (input_hw[1] >> scale) as f64;
-    let h = (input_hw[0] >> scale) as f64;
-    let [fx, fy, cx, cy] = normalised;
-    let (fx, fy, cx, cy) = (fx * w, fy * h, cx * w, cy * h);
-    let k = [
-        fx, 0., cx, 0., 0., fy, cy, 0., 0., 0., 1., 0., 0., 0., 0., 1.,
-    ];
-    let inv = [
-        1. / fx,
-        0.,
-        -cx / fx,
-        0.,
-        0.,
-        1. / fy,
-        -cy / fy,
-        0.,
-        0.,
-        0.,
-        1.,
-        0.,
-        0.,
-        0.,
-        0.,
-        1.,
-    ];
-    (k.map(|v| v as f32), inv.map(|v| v as f32))
 }
 
 /// One sample as CHW f32 planes (what [`collate`] stacks).
@@ -655,7 +617,8 @@ pub fn collate(samples: &[TrainSample], cfg: &DataConfig) -> Result<TrainBatch, 
     let kmat = |s: usize, inverse: bool| {
         let mut flat = Vec::with_capacity(samples.len() * 16);
         for sample in samples {
-            let (k, inv) = intrinsics_at(sample.k_normalised, cfg.input_hw, s);
+            let (k, inv) =
+                Intrinsics::from_normalised(sample.k_normalised).pixel_matrices(cfg.input_hw, s);
             flat.extend_from_slice(if inverse { &inv } else { &k });
         }
         Tensor::from_slice(&flat).view([b, 4, 4])
@@ -773,15 +736,6 @@ impl<T> Drop for Loader<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn intrinsics_match_the_reference_at_640x192() {
-        let (k, inv) = intrinsics_at(KITTI_NORMALISED_K, [192, 640], 0);
-        assert_eq!([k[0], k[2], k[5], k[6]], [371.2, 320.0, 368.64, 96.0]);
-        let (k1, _) = intrinsics_at(KITTI_NORMALISED_K, [192, 640], 1);
-        assert_eq!(k1[0], 185.6);
-        assert!((inv[0] * k[0] - 1.0).abs() < 1e-6);
-    }
 
     #[test]
     fn jitter_keeps_range_and_changes_pixels() {

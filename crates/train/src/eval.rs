@@ -12,14 +12,10 @@ use fd_geom::{
 use fd_kitti::completion::{CompletionDataset, CompletionFrame};
 use fd_kitti::{FrameRef, KittiRaw, RgbImage};
 use fd_metrics::{
-    completion_metrics, disparity_to_depth, eigen_metrics, resize_bilinear_cv2, CompletionConfig,
-    CompletionMetrics, CropRule, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling,
-    SplitSummary,
+    completion_metrics, depth_from_disparity, eigen_metrics, CompletionConfig, CompletionMetrics,
+    CropRule, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling, SplitSummary,
 };
-use fd_nn::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
-use fd_nn::layers::resize_bilinear;
-use fd_nn::nets::DepthInput;
-use fd_nn::{FusionNets, LidarInput};
+use fd_nn::{FusionNets, Intrinsics, LidarInput, ModelInput, ModelOutput};
 
 use crate::data::DataConfig;
 use crate::TrainError;
@@ -143,29 +139,34 @@ pub fn load_completion_frame(
     Ok((frame, gt))
 }
 
-/// The scale-0 scaled disparity (1/network depth, `disp_to_depth`'s first output) of `frame`,
-/// at the network resolution; eval-mode BatchNorm.
+/// The scale-0 scaled disparity (1/network depth, `disp_to_depth`'s first output) of the
+/// stage-1 DepthNet for `frame`, at the network resolution; eval-mode BatchNorm.
 pub fn predict_disparity(
     nets: &FusionNets,
     frame: &EvalFrame,
     device: Device,
 ) -> Result<DepthMap, TrainError> {
-    let disp = tch::no_grad(|| -> Result<Tensor, TrainError> {
-        let pdr = frame.pdr.to_device(device);
-        let lidar = frame.lidar_div100.to_device(device);
-        let color = frame.color.to_device(device);
-        let fwd = nets.depth.forward_t(
-            &DepthInput {
-                color: &color,
-                pdr: Some(&pdr),
-                lidar_div100: Some(&lidar),
-            },
-            false,
-        )?;
-        let s = color.size();
-        let d0 = resize_bilinear(&fwd.out.disp[0], s[2], s[3]);
-        Ok(disp_to_depth(&d0, MIN_DEPTH, MAX_DEPTH).0)
-    })?;
+    model_disparity(nets, frame, ModelOutput::Stage1, Intrinsics::KITTI, device)
+}
+
+/// The scaled disparity `output` gives for `frame` at the network resolution
+/// ([`FusionNets::predict`]; `intrinsics` back-project the refine maps).
+pub fn model_disparity(
+    nets: &FusionNets,
+    frame: &EvalFrame,
+    output: ModelOutput,
+    intrinsics: Intrinsics,
+    device: Device,
+) -> Result<DepthMap, TrainError> {
+    let disp = nets.predict(
+        &ModelInput {
+            color: &frame.color.to_device(device),
+            pdr: &frame.pdr.to_device(device),
+            lidar_div100: &frame.lidar_div100.to_device(device),
+            intrinsics,
+        },
+        output,
+    )?;
     let s = disp.size();
     let size = ImageSize::new(s[3] as usize, s[2] as usize);
     let data: Vec<f32> = Vec::try_from(
@@ -283,7 +284,7 @@ pub fn evaluate_with(
             cause,
         };
         // The official path (cv2-bilinear disparity to the GT size, then 1/x), once per frame.
-        let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
+        let depth = depth_from_disparity(&disp, gt_m.size(), 1.0).map_err(err)?;
         for ((_, scaling), acc) in protocols.iter().zip(accs.iter_mut()) {
             let cfg = EigenConfig {
                 scaling: *scaling,
@@ -352,7 +353,7 @@ pub fn evaluate_completion_with(
             frame: id.clone(),
             cause,
         };
-        let depth = disparity_to_depth(&resize_bilinear_cv2(&disp, gt_m.size()).map_err(err)?);
+        let depth = depth_from_disparity(&disp, gt_m.size(), 1.0).map_err(err)?;
         for (i, (p, scaling)) in protocols.iter().enumerate() {
             let cfg = EigenConfig {
                 scaling: *scaling,

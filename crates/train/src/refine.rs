@@ -10,7 +10,7 @@
 //!   official code warps metric depth with poses at the stage-1 scale, so its photometric and
 //!   distillation terms pull towards different scales ([`PoseTranslation::AsPredicted`]).
 //! - The LiDAR-ratio window of the refine maps is the reference's 192×640 Garg window scaled to
-//!   the input size ([`ratio_window_for`]; identical at 192×640).
+//!   the input size ([`RatioWindow::for_input`]; identical at 192×640).
 //!
 //! A stage-2 checkpoint holds every network (the stage-1 ones unchanged), so one folder is a
 //! usable model. Its metadata keeps the stage-1 preprocessing, `metres_per_unit` included (it
@@ -22,24 +22,26 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 use fd_geom::{DepthMap, ImageSize};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_metrics::resize_bilinear_cv2;
 use fd_nn::checkpoint::{Provenance, Stage};
-use fd_nn::geometry::{depth_from_disp, transformation_from_parameters};
-use fd_nn::layers::resize_bilinear;
-use fd_nn::nets::{DepthInput, RefineForward, RefineInput};
+use fd_nn::geometry::transformation_from_parameters;
+use fd_nn::nets::{RefineForward, RefineInput};
 use fd_nn::pose::RelPose;
-use fd_nn::refine::{refine_maps, RatioWindow};
-use fd_nn::{Architecture, CheckpointMeta, Fusion, FusionModel, FusionNets, PerScale, SourcePoses};
+use fd_nn::refine::RatioWindow;
+use fd_nn::{
+    Architecture, CheckpointMeta, Fusion, FusionModel, FusionNets, Intrinsics, ModelOutput,
+    PerScale, SourcePoses,
+};
 
 use crate::adam::Adam;
 use crate::batch::TrainBatch;
-use crate::data::{collate, intrinsics_at, DataConfig, Loader, TrainDataset, TrainSample};
-use crate::eval::{evaluate_with, EvalFrame, EvalSummary, GtSource};
+use crate::data::{collate, DataConfig, Loader, TrainDataset, TrainSample};
+use crate::eval::{evaluate_with, model_disparity, EvalFrame, EvalSummary, GtSource};
 use crate::losses::{lidar_si_loss, stage1_losses, LidarLoss, LossConfig, LossTerms};
 use crate::stage1::{loss_inputs, synthesise_views};
 use crate::steps::{run_step_loop, LoopSettings, RunState, StepStage};
@@ -219,54 +221,16 @@ impl RefineRunConfig {
     }
 }
 
-/// The reference's LiDAR-ratio window (rows 78..190, cols 23..617 at 192×640) scaled to
-/// `input_hw`.
-pub fn ratio_window_for(input_hw: [usize; 2]) -> RatioWindow {
-    let [h, w] = input_hw.map(|d| d as i64);
-    let g = RatioWindow::GARG_192X640;
-    RatioWindow {
-        rows: (g.rows.0 * h / 192, g.rows.1 * h / 192),
-        cols: (g.cols.0 * w / 640, g.cols.1 * w / 640),
-    }
-}
-
-/// The stage-2 forward with the frozen part under `no_grad` in eval mode: image-only initial
-/// disparity, refine maps, fused features, then the RefineNet decoder (with autograd when it
-/// is enabled).
-pub fn refine_forward(
-    nets: &FusionNets,
-    input: &RefineInput,
-    window: RatioWindow,
-) -> Result<RefineForward, TrainError> {
-    let refine = nets
-        .refine
-        .as_ref()
-        .ok_or_else(|| TrainError::MissingNetwork("these networks have no RefineNet".into()))?;
+/// The stage-2 forward ([`FusionNets::refine_t`]): the frozen stage-1 part under `no_grad` in
+/// eval mode, then the RefineNet decoder (with autograd when it is enabled).
+pub fn refine_forward(nets: &FusionNets, input: &RefineInput) -> Result<RefineForward, TrainError> {
     check_refinable(&nets.arch)?;
-    let (initial, maps, fused) = tch::no_grad(|| -> Result<_, TrainError> {
-        let fwd = nets.depth.forward_t(
-            &DepthInput {
-                color: input.color,
-                pdr: Some(input.pdr),
-                lidar_div100: None,
-            },
-            false,
-        )?;
-        let initial = nets.depth.decode_image_only(&fwd.image);
-        let maps = refine_maps(
-            &initial.disp[0],
-            input.lidar_div100,
-            input.pdr,
-            input.inv_k,
-            window,
-        )?;
-        let pdr = fwd.pdr.as_ref().ok_or_else(|| {
-            TrainError::MissingNetwork("the stage-1 forward gave no PDR features".into())
-        })?;
-        Ok((initial, maps, fwd.image.fused_sum(pdr)))
-    })?;
-    let out = refine.forward(&fused, &maps.maps);
-    Ok(RefineForward { initial, maps, out })
+    if nets.refine.is_none() {
+        return Err(TrainError::MissingNetwork(
+            "these networks have no RefineNet".into(),
+        ));
+    }
+    Ok(nets.refine_t(input)?)
 }
 
 fn check_refinable(arch: &Architecture) -> Result<(), TrainError> {
@@ -373,7 +337,6 @@ pub fn stage2_forward(
     gated: bool,
 ) -> Result<Stage2Output, TrainError> {
     let [h, w] = batch.hw();
-    let window = ratio_window_for([h as usize, w as usize]);
     let refined = refine_forward(
         nets,
         &RefineInput {
@@ -381,8 +344,8 @@ pub fn stage2_forward(
             pdr: &batch.pdr.cur,
             lidar_div100: &batch.lidar_div100,
             inv_k: &batch.inv_k,
+            window: RatioWindow::for_input([h as usize, w as usize]),
         },
-        window,
     )?;
     let scale = match loss.pose_translation {
         PoseTranslation::ToMetres => metres_per_unit,
@@ -412,40 +375,8 @@ pub fn stage2_forward(
     })
 }
 
-/// Refined depth in metres `[1,1,H,W]` at the network resolution for one prepared frame
-/// (eval mode; `data` supplies the intrinsics of the refine maps).
-pub fn predict_refined_depth(
-    nets: &FusionNets,
-    frame: &EvalFrame,
-    data: &DataConfig,
-    device: Device,
-) -> Result<Tensor, TrainError> {
-    let s = frame.color.size();
-    let (h, w) = (s[2], s[3]);
-    let hw = [h as usize, w as usize];
-    let inv_k: PerScale<Tensor> = std::array::from_fn(|sc| {
-        let (_, inv) = intrinsics_at(data.intrinsics, hw, sc);
-        Tensor::from_slice(&inv).view([4, 4]).to_device(device)
-    });
-    tch::no_grad(|| {
-        let color = frame.color.to_device(device);
-        let pdr = frame.pdr.to_device(device);
-        let lidar = frame.lidar_div100.to_device(device);
-        let fwd = refine_forward(
-            nets,
-            &RefineInput {
-                color: &color,
-                pdr: &pdr,
-                lidar_div100: &lidar,
-                inv_k: &inv_k,
-            },
-            ratio_window_for(hw),
-        )?;
-        Ok(depth_from_disp(&resize_bilinear(&fwd.out.disp[0], h, w)))
-    })
-}
-
-/// 1/(refined depth in metres) at the network resolution, the form [`evaluate_with`] and the
+/// 1/(refined depth in metres) at the network resolution for one prepared frame (eval mode;
+/// `data` supplies the intrinsics of the refine maps): the form [`evaluate_with`] and the
 /// official scripts take (cv2 resize of the disparity to the GT size, then invert).
 pub fn predict_refined_disparity(
     nets: &FusionNets,
@@ -453,19 +384,13 @@ pub fn predict_refined_disparity(
     data: &DataConfig,
     device: Device,
 ) -> Result<DepthMap, TrainError> {
-    let depth = predict_refined_depth(nets, frame, data, device)?;
-    let s = depth.size();
-    let v: Vec<f32> = Vec::try_from(
-        depth
-            .reciprocal()
-            .to_device(Device::Cpu)
-            .to_kind(Kind::Float)
-            .flatten(0, -1),
-    )?;
-    Ok(DepthMap::from_vec(
-        ImageSize::new(s[3] as usize, s[2] as usize),
-        v,
-    )?)
+    model_disparity(
+        nets,
+        frame,
+        ModelOutput::Refined,
+        Intrinsics::from_normalised(data.intrinsics),
+        device,
+    )
 }
 
 /// Evaluates the RefineNet output of a stage-2 model (metric protocol: metres, factor 1).
@@ -847,14 +772,7 @@ impl StepStage<RefineRunConfig> for Stage2Steps<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn ratio_window_is_the_reference_one_at_192x640_and_scales() {
-        assert_eq!(ratio_window_for([192, 640]), RatioWindow::GARG_192X640);
-        let w = ratio_window_for([64, 192]);
-        assert_eq!(w.rows, (26, 63));
-        assert_eq!(w.cols, (6, 185));
-    }
+    use tch::Kind;
 
     #[test]
     fn official_distillation_weight_and_mask() {

@@ -19,7 +19,7 @@ use fd_gdc::{correct, GdcCalib, GdcParams, GdcStatus};
 use fd_geom::{project_velodyne, BeamSampler, DepthKind, DepthMap, ProjectionOptions};
 use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
-use fd_metrics::{resize_bilinear_cv2, Crop};
+use fd_metrics::{depth_from_disparity, Crop};
 use fd_nn::checkpoint::Stage;
 use fd_nn::{CheckpointMeta, FusionModel};
 
@@ -151,11 +151,8 @@ pub fn teacher_frame(
     let disp = predict_disparity(&stage1.model.nets, &input, stage1.device)?;
     let native = input.native_size;
     let mpu = stage1.meta.preprocessing.metres_per_unit as f32;
-    let disp_native = resize_bilinear_cv2(&disp, native).map_err(|e| frame_err(frame, e))?;
-    let mut prediction_m = disp_native;
-    for v in prediction_m.as_mut_slice() {
-        *v = mpu / *v;
-    }
+    let mut prediction_m =
+        depth_from_disparity(&disp, native, mpu).map_err(|e| frame_err(frame, e))?;
     let lidar_m = native_lidar(raw, frame, &input, sampler, cfg.lidar_depth)?;
     let net_s = t0.elapsed().as_secs_f64();
     let lidar_ratio = if cfg.median_scale {

@@ -140,8 +140,7 @@ impl Mean {
 }
 
 fn inverse_resized(disp: &DepthMap, like: &DepthMap) -> DepthMap {
-    let d = fd_metrics::resize_bilinear_cv2(disp, like.size()).unwrap();
-    fd_metrics::disparity_to_depth(&d)
+    fd_metrics::depth_from_disparity(disp, like.size(), 1.0).unwrap()
 }
 
 /// RefineNet depth of `model` vs GT and vs the teacher over `frames`, and the forward time.

@@ -10,9 +10,8 @@ use fd_kitti::completion::{
     submission_file_name, CompletionDataset, CompletionFrame, CompletionSet,
 };
 use fd_metrics::{
-    completion_metrics, eigen_metrics, format_table, resize_bilinear_cv2, CompletionConfig,
-    CompletionMetrics, CropRule, EigenConfig, EigenMetrics, EvalReport, MetricSet,
-    MetricsAccumulator, Scaling, TableStyle,
+    completion_metrics, eigen_metrics, format_table, CompletionConfig, CompletionMetrics, CropRule,
+    EigenConfig, EigenMetrics, EvalReport, MetricSet, MetricsAccumulator, Scaling, TableStyle,
 };
 use std::path::{Path, PathBuf};
 
@@ -100,18 +99,8 @@ pub(crate) fn prediction_at(
             DepthMap::from_vec(pred.size(), inv)?
         }
     };
-    let disp = if disp.size() == gt.size() {
-        disp
-    } else {
-        resize_bilinear_cv2(&disp, gt.size())
-            .with_context(|| format!("resizing prediction {}", path.display()))?
-    };
-    let depth: Vec<f32> = disp
-        .as_slice()
-        .iter()
-        .map(|&v| if v > 0.0 { scale / v } else { 0.0 })
-        .collect();
-    Ok(DepthMap::from_vec(gt.size(), depth)?)
+    fd_metrics::depth_from_disparity(&disp, gt.size(), scale)
+        .with_context(|| format!("resizing prediction {}", path.display()))
 }
 
 /// Evaluates the folder pair and prints the table.

@@ -11,8 +11,7 @@ use fd_geom::{BeamSampler, DepthMap};
 use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_metrics::{
-    eigen_metrics, format_table, resize_bilinear_cv2, EigenConfig, EigenMetrics,
-    MetricsAccumulator, Scaling, TableStyle,
+    eigen_metrics, format_table, EigenConfig, EigenMetrics, MetricsAccumulator, Scaling, TableStyle,
 };
 use fd_nn::{CheckpointMeta, FusionModel};
 use fd_train::data::DataConfig;
@@ -131,22 +130,6 @@ pub(crate) fn protocol_table(rows: &[ProtocolRows]) -> String {
     out
 }
 
-/// Metric depth at the native size from a scaled disparity at network size: cv2-bilinear resize
-/// of the disparity (the official evaluation path), inverted, × metres per network unit.
-pub(crate) fn native_depth_m(
-    disp: &DepthMap,
-    native: fd_geom::ImageSize,
-    metres_per_unit: f32,
-) -> Result<DepthMap> {
-    let d = resize_bilinear_cv2(disp, native)?;
-    let v = d
-        .as_slice()
-        .iter()
-        .map(|&x| if x > 0.0 { metres_per_unit / x } else { 0.0 })
-        .collect();
-    Ok(DepthMap::from_vec(native, v)?)
-}
-
 /// One frame's sparse LiDAR at native resolution in camera z (GDC's input).
 fn sparse_camera_z(
     raw: &KittiRaw,
@@ -218,7 +201,7 @@ pub(crate) fn evaluate_model(
                 predict_disparity(&model.nets, &frame, device)?
             };
             let gt = read_gt(raw, f, gt_source, frame.native_size)?;
-            let pred = native_depth_m(&disp, frame.native_size, units)?;
+            let pred = fd_metrics::depth_from_disparity(&disp, frame.native_size, units)?;
             let ratio = rows[0].push(&id, &pred, &gt, &frame.lidar_native_m)?;
             let mut corrected = None;
             if let Some(params) = &gdc_params {
