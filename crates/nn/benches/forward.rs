@@ -1,7 +1,8 @@
 //! Inference time per frame at 192×640, batch 1, of what `infer`, `eval --model` and the teacher
 //! run ([`FusionNets::predict`]): stage 1 (image + PDR encoders, fused decoder) and stage 2
-//! (encoders, image-only initial depth, refine maps, RefineNet decoder); plus the full DepthNet
-//! forward (all four heads, as training runs it). CPU unless `FUSIONDEPTH_DEVICE=cuda[:N]`.
+//! (encoders, image-only initial depth, refine maps, RefineNet decoder); beside them the former
+//! paths (the full DepthNet forward with all four heads, as training runs it; the stage-2 path
+//! that also ran the fused decoder and threw it away). CPU unless `FUSIONDEPTH_DEVICE=cuda[:N]`.
 //! After criterion's figures it prints a min/median comparison (3 alternating rounds of 10
 //! runs) with the same work in PyTorch (benches/torch_forward.py: the official inference, all
 //! heads decoded) when the project's torch Python (`.venv-torch`, scripts/setup-torch.sh) is
@@ -15,6 +16,7 @@ use std::time::Instant;
 
 use criterion::Criterion;
 use fd_nn::nets::DepthInput;
+use fd_nn::refine::{refine_maps, RatioWindow};
 use fd_nn::{Architecture, FusionModel, Intrinsics, ModelInput, ModelOutput};
 use tch::{Device, Kind, Tensor};
 
@@ -74,6 +76,42 @@ fn predict(s: &Setup, output: ModelOutput) {
         intrinsics: Intrinsics::KITTI,
     };
     let out = s.model.nets.predict(&input, output).expect("predict");
+    drop(out);
+    sync(s.device);
+}
+
+/// The stage-2 path before `FusionNets::predict` (what the predictor ran until 2026-12): the
+/// full fused DepthNet forward whose output was thrown away, the image-only decode with all
+/// four heads, the refine maps, the RefineNet decoder with all four heads.
+fn former_stage2(s: &Setup) {
+    let nets = &s.model.nets;
+    let refine = nets.refine.as_ref().expect("RefineNet");
+    let out = tch::no_grad(|| {
+        let fwd = nets
+            .depth
+            .forward_t(
+                &DepthInput {
+                    color: &s.color,
+                    pdr: Some(&s.pdr),
+                    lidar_div100: None,
+                },
+                false,
+            )
+            .expect("depth forward");
+        let initial = nets.depth.decode_image_only(&fwd.image);
+        let hw = [H as usize, W as usize];
+        let inv_k = Intrinsics::KITTI.inv_k_per_scale(hw, s.device);
+        let maps = refine_maps(
+            &initial.disp[0],
+            &s.lidar_div100,
+            &s.pdr,
+            &inv_k,
+            RatioWindow::for_input(hw),
+        )
+        .expect("refine maps");
+        let fused = fwd.image.fused_sum(fwd.pdr.as_ref().expect("PDR features"));
+        refine.forward(&fused, &maps.maps)
+    });
     drop(out);
     sync(s.device);
 }
@@ -162,12 +200,13 @@ fn compare(s: &Setup) {
     // Alternate tch and PyTorch in a few rounds so a burst of other load on a shared machine
     // does not land on one side only.
     let inf = (f64::INFINITY, f64::INFINITY);
-    let (mut stage1, mut stage2, mut full) = (inf, inf, inf);
+    let (mut stage1, mut stage2, mut full, mut former2) = (inf, inf, inf, inf);
     let mut torch: Option<TorchTimings> = None;
     for _ in 0..ROUNDS {
         stage1 = best(stage1, timings_ms(|| predict(s, ModelOutput::Stage1)));
         stage2 = best(stage2, timings_ms(|| predict(s, ModelOutput::Refined)));
         full = best(full, timings_ms(|| full_forward(s)));
+        former2 = best(former2, timings_ms(|| former_stage2(s)));
         if s.device == Device::Cpu {
             if let Some((d, r, v)) = torch_timings(threads) {
                 torch = Some(match torch {
@@ -201,17 +240,26 @@ fn compare(s: &Setup) {
                     ours.0 / py.0
                 );
             }
-            println!(
-                "  {:24} {:>8.1} / {:>7.1}",
-                "DepthNet, all heads", full.0, full.1
-            );
+            for (name, ours, py) in [
+                ("stage 1, former path", full, d),
+                ("stage 2, former path", former2, r),
+            ] {
+                println!(
+                    "  {name:24} {:>8.1} / {:>7.1} {:>18} {:>12.2}",
+                    ours.0,
+                    ours.1,
+                    "",
+                    ours.0 / py.0
+                );
+            }
             println!("  (PyTorch {version} from .venv-torch, same threads; ratio = tch / PyTorch)");
         }
         None => {
             for (name, ours) in [
                 ("stage 1 (predict)", stage1),
                 ("stage 2 (predict)", stage2),
-                ("DepthNet, all heads", full),
+                ("stage 1, former path", full),
+                ("stage 2, former path", former2),
             ] {
                 println!("  {name:24} {:>8.1} / {:>7.1}", ours.0, ours.1);
             }
@@ -233,7 +281,10 @@ fn main() {
         g.bench_function("stage2_predict", |b| {
             b.iter(|| predict(&s, ModelOutput::Refined))
         });
-        g.bench_function("depthnet_all_heads", |b| b.iter(|| full_forward(&s)));
+        g.bench_function("stage1_former_all_heads", |b| b.iter(|| full_forward(&s)));
+        g.bench_function("stage2_former_double_decode", |b| {
+            b.iter(|| former_stage2(&s))
+        });
         g.finish();
     }
     c.final_summary();

@@ -36,9 +36,11 @@ class Basic(nn.Module):
             self.down = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), nn.BatchNorm2d(c_out))
 
     def forward(self, x):
-        y = F.relu(self.bn1(self.conv1(x)))
+        # In place, as torchvision's BasicBlock (ReLU(inplace=True), out += identity).
+        y = F.relu(self.bn1(self.conv1(x)), inplace=True)
         y = self.bn2(self.conv2(y))
-        return F.relu(y + (x if self.down is None else self.down(x)))
+        y += x if self.down is None else self.down(x)
+        return F.relu(y, inplace=True)
 
 
 class Encoder(nn.Module):
@@ -54,7 +56,7 @@ class Encoder(nn.Module):
 
     def forward(self, x):
         x = (x - 0.45) / 0.225
-        f = [F.relu(self.bn1(self.conv1(x)))]
+        f = [F.relu(self.bn1(self.conv1(x)), inplace=True)]
         h = F.max_pool2d(f[0], 3, 2, 1)
         for layer in self.layers:
             h = layer(h)
@@ -63,7 +65,8 @@ class Encoder(nn.Module):
 
 
 def block(c_in, c_out):
-    return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(c_in, c_out, 3), nn.ELU())
+    # monodepth2's ConvBlock: ELU(inplace=True).
+    return nn.Sequential(nn.ReflectionPad2d(1), nn.Conv2d(c_in, c_out, 3), nn.ELU(inplace=True))
 
 
 class Decoder(nn.Module):

@@ -62,9 +62,12 @@ impl ConvBlock {
         }
     }
 
-    /// `[B,c_in,H,W] → [B,c_out,H,W]`.
+    /// `[B,c_in,H,W] → [B,c_out,H,W]`. The ELU runs in place, as monodepth2's
+    /// `nn.ELU(inplace=True)` (a conv's backward does not read its output).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.conv.forward(x).elu()
+        let mut y = self.conv.forward(x);
+        let _ = y.elu_();
+        y
     }
 }
 

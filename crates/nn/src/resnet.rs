@@ -160,17 +160,27 @@ impl Block {
         }
     }
 
+    // In place where torchvision is (`ReLU(inplace=True)`, `out += identity`): the same values
+    // with fewer allocations. Safe under autograd: BatchNorm's backward reads its input, not
+    // its output, and ReLU's reads its result.
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let mut y = x.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        let mut y = x.apply(&self.conv1).apply_t(&self.bn1, train);
+        let _ = y.relu_();
         y = y.apply(&self.conv2).apply_t(&self.bn2, train);
         if let Some((c3, b3)) = &self.conv3 {
-            y = y.relu().apply(c3).apply_t(b3, train);
+            let _ = y.relu_();
+            y = y.apply(c3).apply_t(b3, train);
         }
-        let identity = match &self.downsample {
-            Some((c, b)) => x.apply(c).apply_t(b, train),
-            None => x.shallow_clone(),
-        };
-        (y + identity).relu()
+        match &self.downsample {
+            Some((c, b)) => {
+                let _ = y.g_add_(&x.apply(c).apply_t(b, train));
+            }
+            None => {
+                let _ = y.g_add_(x);
+            }
+        }
+        let _ = y.relu_();
+        y
     }
 }
 
@@ -238,7 +248,8 @@ impl ResnetEncoder {
     /// (x − 0.45)/0.225 normalisation happens here. `train` selects BatchNorm batch statistics.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Features {
         let x = (x - INPUT_MEAN) / INPUT_STD;
-        let f0 = x.apply(&self.conv1).apply_t(&self.bn1, train).relu();
+        let mut f0 = x.apply(&self.conv1).apply_t(&self.bn1, train);
+        let _ = f0.relu_();
         let mut h = f0.max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
         let mut out: Vec<Tensor> = Vec::with_capacity(4);
         for layer in &self.layers {
