@@ -18,20 +18,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use fd_kitti::colormap::{write_colormap_png, ColorizeOptions};
-use fd_kitti::completion::{submission_file_name, CompletionFrame, SubmissionWriter};
+use fd_kitti::completion::{submission_stem, CompletionFrame, SubmissionWriter};
 
 use crate::stream::PredictionSink;
 use crate::{InferError, Prediction, WrittenFiles};
-
-/// The stream name of a completion frame: its submission file's stem (`%010d` for test
-/// frames, the `velodyne_raw` stem otherwise), so names are unique within a set.
-pub fn completion_frame_name(frame: &CompletionFrame) -> String {
-    let file = submission_file_name(frame);
-    match file.strip_suffix(".png") {
-        Some(stem) => stem.to_owned(),
-        None => file,
-    }
-}
 
 /// Writes each prediction of a completion stream as a submission PNG16 (and optionally a colour
 /// map into another folder, so the submission folder holds nothing else).
@@ -44,13 +34,13 @@ pub struct CompletionSink {
 }
 
 impl CompletionSink {
-    /// A sink for the predictions of `frames` (matched by [`completion_frame_name`]).
+    /// A sink for the predictions of `frames` (matched by [`submission_stem`]).
     pub fn new(writer: SubmissionWriter, frames: &[CompletionFrame]) -> Self {
         Self {
             writer,
             frames: frames
                 .iter()
-                .map(|f| (completion_frame_name(f), f.clone()))
+                .map(|f| (submission_stem(f), f.clone()))
                 .collect(),
             colour_dir: None,
             colorize: ColorizeOptions::default(),

@@ -31,6 +31,9 @@ pub enum InferError {
     /// A KITTI file could not be read or written (the error names the file).
     #[error(transparent)]
     Kitti(#[from] fd_kitti::KittiError),
+    /// Scoring predictions failed (GT unreadable, sizes differ, metrics undefined).
+    #[error(transparent)]
+    Eval(#[from] fd_eval::EvalError),
     /// The image does not have the size its calibration describes.
     #[error("{image}: image is {found} but the calibration {calib} says {expected}")]
     ImageSizeMismatch {

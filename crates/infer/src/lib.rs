@@ -19,6 +19,7 @@ pub mod calib;
 pub mod completion;
 pub mod detection;
 mod error;
+pub mod evaluate;
 pub mod output;
 pub mod predictor;
 pub mod preprocess;
@@ -29,9 +30,10 @@ use std::time::Duration;
 use serde::Serialize;
 
 pub use calib::CameraCalib;
-pub use completion::{completion_frame_name, CompletionSink};
+pub use completion::CompletionSink;
 pub use detection::{export_detection, DetectionExport};
 pub use error::InferError;
+pub use evaluate::evaluate_completion;
 pub use output::{CloudOptions, FrameWriter, OutputOptions, WrittenFiles};
 pub use predictor::{
     BeamMode, DepthScale, GdcSummary, Prediction, Predictor, PredictorOptions, RefineIntrinsics,

@@ -98,7 +98,7 @@ pub enum FrameSource {
     },
     /// A frame of a KITTI depth-completion layout (RGB, `velodyne_raw` sparse depth, K), as
     /// stored (the cropped sets are already 1216×352); named by
-    /// [`crate::completion::completion_frame_name`] (its submission file's stem).
+    /// [`fd_kitti::completion::submission_stem`] (its submission file's stem).
     Completion {
         /// The layout.
         dataset: CompletionDataset,
@@ -143,7 +143,7 @@ pub fn load_completion_frame(
     let sparse = dataset.read_sparse(frame)?;
     let k = dataset.intrinsics(frame)?;
     Ok(SparseFrameInput {
-        name: crate::completion::completion_frame_name(frame),
+        name: fd_kitti::completion::submission_stem(frame),
         image,
         sparse_native_m: sparse,
         k,
@@ -214,9 +214,7 @@ impl FrameSource {
             FrameSource::Memory(f) => f.name.clone(),
             FrameSource::Files(f) => f.name.clone(),
             FrameSource::KittiRaw { frame, .. } => raw_frame_name(frame),
-            FrameSource::Completion { frame, .. } => {
-                crate::completion::completion_frame_name(frame)
-            }
+            FrameSource::Completion { frame, .. } => fd_kitti::completion::submission_stem(frame),
         }
     }
 

@@ -14,9 +14,9 @@ use common::fixture;
 use fd_gdc::GdcParams;
 use fd_geom::{project_velodyne, DepthMap, ImageSize, LidarMapOptions};
 use fd_infer::{
-    completion_frame_name, load_completion_frame, run_stream_to, BeamMode, CameraCalib,
-    CompletionSink, FrameInput, FrameSource, InferError, Prediction, PredictionSink, Predictor,
-    PredictorOptions, SparseFrameInput, StreamOptions,
+    load_completion_frame, run_stream_to, BeamMode, CameraCalib, CompletionSink, FrameInput,
+    FrameSource, InferError, Prediction, PredictionSink, Predictor, PredictorOptions,
+    SparseFrameInput, StreamOptions,
 };
 use fd_kitti::completion::{
     submission_file_name, CompletionDataset, CompletionSet, SubmissionWriter,
@@ -105,7 +105,7 @@ fn sparse_map_of_a_scan_gives_the_scan_paths_network_inputs() {
     let r = frame.frame_ref().unwrap().clone();
     let input = load_completion_frame(&ds, frame).unwrap();
     assert_eq!(input.sparse_native_m.size(), CROP);
-    assert_eq!(input.name, completion_frame_name(frame));
+    assert_eq!(input.name, fd_kitti::completion::submission_stem(frame));
 
     // The same frame as a scan with the calibration moved to the crop (K of the intrinsics file
     // is the crop of P_rect's, so both describe one camera).
@@ -429,7 +429,7 @@ fn bad_completion_inputs_are_errors_naming_the_file() {
         (2, truncated),
     ] {
         let (name, error) = failed[i];
-        assert_eq!(name, completion_frame_name(&frames[i]));
+        assert_eq!(name, fd_kitti::completion::submission_stem(&frames[i]));
         assert!(error.contains(&file(&path)), "{error}");
     }
     for f in &frames[3..] {

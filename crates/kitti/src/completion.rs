@@ -806,10 +806,16 @@ impl CompletionDataset {
 /// like the ground-truth names, as the devkit matches files by sorted name), and the same
 /// selection-style name for train/val frames.
 pub fn submission_file_name(frame: &CompletionFrame) -> String {
+    format!("{}.png", submission_stem(frame))
+}
+
+/// A frame's submission file name without `.png` (`%010d` for test frames, the `velodyne_raw`
+/// stem otherwise): unique within a set, so streams name completion frames by it.
+pub fn submission_stem(frame: &CompletionFrame) -> String {
     match frame {
-        CompletionFrame::Test(i) => format!("{i:010}.png"),
+        CompletionFrame::Test(i) => format!("{i:010}"),
         CompletionFrame::Train(r) | CompletionFrame::Val(r) | CompletionFrame::ValSelection(r) => {
-            format!("{}.png", selection_stem(r, SelectionKind::VelodyneRaw))
+            selection_stem(r, SelectionKind::VelodyneRaw)
         }
     }
 }

@@ -56,6 +56,22 @@ pub enum TrainError {
         /// The cause.
         cause: fd_metrics::MetricsError,
     },
+    /// GDC failed on a frame.
+    #[error("{frame}: GDC: {cause}")]
+    Gdc {
+        /// The frame.
+        frame: String,
+        /// The cause.
+        cause: fd_gdc::GdcError,
+    },
+    /// Evaluating a model on a frame failed.
+    #[error("evaluating frame {frame}: {cause}")]
+    Evaluate {
+        /// The frame.
+        frame: String,
+        /// The cause.
+        cause: Box<TrainError>,
+    },
     /// The networks lack a part this step needs (a PoseNet, a RefineNet, PDR features).
     #[error("{0}")]
     MissingNetwork(String),

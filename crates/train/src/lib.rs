@@ -8,6 +8,7 @@ pub mod data;
 mod error;
 pub mod eval;
 pub mod losses;
+pub mod model_eval;
 pub mod refine;
 mod settings;
 pub mod stage1;

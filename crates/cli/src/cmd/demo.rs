@@ -6,8 +6,6 @@
 //! estimators that need no learning — a ground-plane prior and that prior corrected by GDC with
 //! the 4 beams — on the held-out test frames, writing depth/error images and a metrics table.
 
-use super::eval_model::{protocol_table, ModelEvalOptions, ProtocolRows};
-use crate::args::GtSourceArg;
 use crate::args::{
     BeamPreset, DemoArgs, DepthKindArg, GtFormat, PdrArgs, PdrModeArg, PixelArg, SparsifyArgs,
     SplitArgs,
@@ -18,6 +16,7 @@ use fd_geom::DepthMap;
 use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
 use fd_kitti::{Camera, KittiRaw};
 use fd_train::eval::GtSource;
+use fd_train::model_eval::{evaluate_model, protocol_table, ModelEvalOptions, ProtocolRows};
 use fd_train::RunConfig;
 use rayon::prelude::*;
 use std::path::Path;
@@ -146,7 +145,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .frames()
             .cloned()
             .collect();
-        rows.extend(super::eval_model::evaluate_model(
+        let pb = crate::progress::bar(frames.len() as u64, "frames");
+        let evaluated = evaluate_model(
             &model,
             &meta,
             tch::Device::Cpu,
@@ -154,12 +154,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
             &frames,
             &ModelEvalOptions {
                 label: "FusionDepth stage 1",
-                gt_source: GtSourceArg::Velodyne,
+                gt_source: GtSource::Velodyne,
                 gdc: true,
                 images: Some(&out.join("images")),
                 num_images: 3,
             },
-        )?);
+            &mut || pb.inc(1),
+        );
+        pb.finish_and_clear();
+        rows.extend(evaluated?);
     }
 
     let mut table = String::from(

@@ -64,7 +64,7 @@ pub fn run(args: GdcArgs) -> Result<()> {
             skipped.fetch_add(1, Ordering::Relaxed);
             return Ok(());
         }
-        let pred_path = super::eval::find(pred_dir, &format!("{i:06}"))?;
+        let pred_path = fd_eval::find(pred_dir, &format!("{i:06}"))?;
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
         let pred_m = to_depth(pred, args.pred_kind, args.pred_scale)
             .with_context(|| format!("prediction {}", pred_path.display()))?;

@@ -34,6 +34,14 @@ pub fn run(command: Command) -> Result<()> {
         Command::Project(a) => project::run(a),
         Command::Pdr(a) => pdr::run(a),
         Command::ExportGt(a) => export_gt::run(a),
+        // A model evaluation runs a network; files need none.
+        #[cfg(feature = "nn")]
+        Command::Eval(a) if a.model.is_some() => match &a.completion_root {
+            Some(root) => eval_model::run_completion(&a, root),
+            None => eval_model::run(&a),
+        },
+        #[cfg(not(feature = "nn"))]
+        Command::Eval(a) if a.model.is_some() => Err(needs_networks("`eval --model`")),
         Command::Eval(a) => eval::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Gdc(a) => gdc::run(a),
