@@ -445,7 +445,7 @@ fn stage2_checkpoint_uses_the_refined_metric_depth() {
     let sampler = BeamSampler::new(cfg.beams.clone()).unwrap();
     let ev = load_eval_frame(&f.raw(), &f.frame(3), &cfg, &sampler).unwrap();
     let train_disp =
-        fd_train::refine::predict_refined_disparity(&refined.model().nets, &ev, &cfg, Device::Cpu)
+        fd_train::stage2::predict_refined_disparity(&refined.model().nets, &ev, &cfg, Device::Cpu)
             .unwrap();
     for (a, b) in r.disparity_net.as_slice().iter().zip(train_disp.as_slice()) {
         assert!((a - b).abs() <= 1e-5 * b.abs(), "{a} vs {b}");

@@ -51,7 +51,7 @@ fn bench(c: &mut Criterion) {
     let batch = collate(&samples, &data).unwrap();
     tch::manual_seed(0);
     let model = FusionModel::new(
-        fd_train::trainer::ModelConfig::default().architecture(),
+        fd_train::stage1::ModelConfig::default().architecture(),
         Device::Cpu,
     );
     let params = fd_train::adam::trainable(&model.vs);

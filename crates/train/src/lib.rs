@@ -1,27 +1,28 @@
 //! FusionDepth training: stage 1 (self-supervised depth + pose with LiDAR fusion: data pipeline,
 //! view synthesis, losses, trainer), the GDC teacher and stage 2 (RefineNet distillation).
+//!
+//! The modules depend one way: [`data`], [`eval`] and [`adam`] at the bottom, then the run
+//! machinery both stages share ([`run`]: step loop, resume state, checkpoints, loss log and
+//! plot), then [`stage1`], then [`stage2`] (which builds on stage 1).
 #![warn(missing_docs)]
 
 pub mod adam;
-pub mod batch;
 pub mod data;
 mod error;
 pub mod eval;
-pub mod losses;
-pub mod refine;
+pub mod run;
 mod settings;
 pub mod stage1;
-mod steps;
-pub mod teacher;
-pub mod trainer;
-pub mod warp;
+pub mod stage2;
 
-pub use batch::{PerFrame, TrainBatch};
+pub use data::{PerFrame, TrainBatch};
 pub use error::TrainError;
-pub use losses::{LidarLoss, LossConfig, LossTerms};
-pub use refine::{train_refine, RefineLossConfig, RefineRunConfig};
-pub use stage1::{stage1_forward, Stage1Output};
-pub use steps::RUN_CONFIG_FILE;
-pub use teacher::{generate_teacher, Stage1Model, TeacherConfig, TeacherSummary};
-pub use trainer::{train, RunConfig, StepReport, TrainSummary};
-pub use warp::GridConvention;
+pub use run::{RunCommon, StepReport, TrainSummary, RUN_CONFIG_FILE};
+pub use stage1::{
+    stage1_forward, train, GridConvention, LidarLoss, LossConfig, LossTerms, RunConfig,
+    Stage1Output,
+};
+pub use stage2::{
+    generate_teacher, train_refine, RefineLossConfig, RefineRunConfig, Stage1Model, TeacherConfig,
+    TeacherSummary,
+};

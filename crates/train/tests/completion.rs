@@ -17,7 +17,8 @@ use fd_synth::completion::{write_completion_layout, CompletionLayoutOptions, Syn
 use fd_synth::SynthDrive;
 use fd_train::data::{normalise_k, TrainDataset};
 use fd_train::eval::{evaluate_completion_with, predict_disparity, EvalSummary, Protocol};
-use fd_train::trainer::{latest_checkpoint, CompletionTraining};
+use fd_train::run::latest_checkpoint;
+use fd_train::stage1::CompletionTraining;
 use fd_train::{train, RunConfig};
 use tch::Device;
 
@@ -37,7 +38,7 @@ fn layout(root: &std::path::Path, frames: usize) -> (SynthDrive, SynthCompletion
 
 fn run_config(drive: &SynthDrive, layout: &SynthCompletion, out: PathBuf) -> RunConfig {
     let mut cfg = synth::run_config(drive, &out, [64, 192]);
-    cfg.train_split = PathBuf::new();
+    cfg.common.train_split = PathBuf::new();
     cfg.completion = Some(CompletionTraining {
         root: layout.root.clone(),
         crop_hw: [CROP.height, CROP.width],
@@ -58,7 +59,8 @@ fn completion_samples_are_the_crop_with_the_full_scan_and_moved_intrinsics() {
     let tmp = tempfile::tempdir().unwrap();
     let (drive, written) = layout(tmp.path(), 12);
     let cfg = run_config(&drive, &written, tmp.path().join("run"));
-    let ds = TrainDataset::completion(written.dataset(), CROP, None, cfg.data.clone()).unwrap();
+    let ds =
+        TrainDataset::completion(written.dataset(), CROP, None, cfg.common.data.clone()).unwrap();
     // Frames without both neighbours in the train set (the two added ends) are left out.
     let train_frames = written.frames(CompletionSet::Train).len();
     assert_eq!(
@@ -111,11 +113,11 @@ fn completion_training_lowers_the_error_on_the_val_selection() {
     let tmp = tempfile::tempdir().unwrap();
     let (drive, written) = layout(tmp.path(), 24);
     let mut cfg = run_config(&drive, &written, tmp.path().join("run"));
-    cfg.optim.batch_size = 4;
-    cfg.optim.max_steps = Some(40);
-    cfg.optim.lr = Some(2e-4);
+    cfg.common.optim.batch_size = 4;
+    cfg.common.optim.max_steps = Some(40);
+    cfg.common.optim.lr = Some(2e-4);
 
-    tch::manual_seed(cfg.seed as i64);
+    tch::manual_seed(cfg.common.seed as i64);
     let untrained = FusionModel::new(cfg.model.architecture(), Device::Cpu);
     let ds = written.dataset();
     let frames = written.frames(CompletionSet::ValSelection).to_vec();
@@ -125,7 +127,7 @@ fn completion_training_lowers_the_error_on_the_val_selection() {
         &ds,
         &frames,
         CROP,
-        &cfg.data,
+        &cfg.common.data,
         mpu,
     )
     .unwrap();
@@ -185,11 +187,16 @@ fn full_scan_runs_feed_every_point_of_the_raw_scan() {
     let mut cfg = synth::run_config(&drive, &tmp.path().join("run"), [64, 192]);
     let raw = KittiRaw::new(&drive.root);
     let dataset = |cfg: &RunConfig| {
-        TrainDataset::from_split_file(raw.clone(), &cfg.train_split, cfg.data.clone()).unwrap()
+        TrainDataset::from_split_file(
+            raw.clone(),
+            &cfg.common.train_split,
+            cfg.common.data.clone(),
+        )
+        .unwrap()
     };
     let pixels = |v: &[f32]| v.iter().filter(|&&d| d > 0.0).count();
     let sampled = dataset(&cfg).sample(0, 3, 0).unwrap();
-    cfg.data.lidar_input = LidarInput::FullScan;
+    cfg.common.data.lidar_input = LidarInput::FullScan;
     let full_ds = dataset(&cfg);
     let full = full_ds.sample(0, 3, 0).unwrap();
     let (n4, n64) = (pixels(&sampled.lidar_div100), pixels(&full.lidar_div100));
@@ -199,8 +206,8 @@ fn full_scan_runs_feed_every_point_of_the_raw_scan() {
         .map(|seed| full_ds.sample(0, seed, 0).unwrap())
         .find(|s| !s.flipped)
         .expect("an unflipped draw");
-    let sampler = BeamSampler::new(cfg.data.beams.clone()).unwrap();
-    let frame = load_eval_frame(&raw, &full_ds.frames()[0], &cfg.data, &sampler).unwrap();
+    let sampler = BeamSampler::new(cfg.common.data.beams.clone()).unwrap();
+    let frame = load_eval_frame(&raw, &full_ds.frames()[0], &cfg.common.data, &sampler).unwrap();
     let eval_map: Vec<f32> = Vec::try_from(frame.lidar_div100.flatten(0, -1)).unwrap();
     assert_eq!(eval_map, unflipped.lidar_div100);
 }

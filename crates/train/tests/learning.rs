@@ -25,12 +25,13 @@ fn ego_motion_error(
     cfg: &RunConfig,
     poses: &[[f64; 3]],
 ) -> f64 {
-    let sampler = BeamSampler::new(cfg.data.beams.clone()).unwrap();
+    let sampler = BeamSampler::new(cfg.common.data.beams.clone()).unwrap();
     let pose = nets.pose.as_ref().unwrap();
     let mut err = 0.0;
     for f in frames {
-        let cur = load_eval_frame(raw, f, &cfg.data, &sampler).unwrap();
-        let next = load_eval_frame(raw, &f.neighbour(1).unwrap(), &cfg.data, &sampler).unwrap();
+        let cur = load_eval_frame(raw, f, &cfg.common.data, &sampler).unwrap();
+        let next =
+            load_eval_frame(raw, &f.neighbour(1).unwrap(), &cfg.common.data, &sampler).unwrap();
         let t = tch::no_grad(|| {
             let rgb = Tensor::cat(&[&cur.color, &next.color], 1);
             let pdr = Tensor::cat(&[&cur.pdr, &next.pdr], 1);
@@ -85,11 +86,11 @@ fn run(fusion: Fusion, steps: u64) -> Outcome {
     let drive = synth::drive(&tmp.path().join("data"), 60, 384, 128);
     let mut cfg = synth::run_config(&drive, &tmp.path().join("run"), [64, 192]);
     cfg.model.fusion = fusion;
-    cfg.optim.batch_size = 4;
-    cfg.optim.lr = Some(2e-4);
-    cfg.optim.epochs = Some(1000);
-    cfg.optim.max_steps = Some(steps);
-    cfg.data.jitter.prob = 0.5;
+    cfg.common.optim.batch_size = 4;
+    cfg.common.optim.lr = Some(2e-4);
+    cfg.common.optim.epochs = Some(1000);
+    cfg.common.optim.max_steps = Some(steps);
+    cfg.common.data.jitter.prob = 0.5;
     let raw = KittiRaw::new(&drive.root);
     let test: Vec<FrameRef> = read_split(&drive.split_dir.join("test_files.txt"))
         .unwrap()
@@ -98,13 +99,13 @@ fn run(fusion: Fusion, steps: u64) -> Outcome {
         .collect();
     let poses = read_translations(&drive.poses_path());
     let units = cfg.loss.lidar.metres_per_unit();
-    tch::manual_seed(cfg.seed as i64);
+    tch::manual_seed(cfg.common.seed as i64);
     let untrained = FusionModel::new(cfg.model.architecture(), Device::Cpu);
     let before = evaluate(
         &untrained.nets,
         &raw,
         &test,
-        &cfg.data,
+        &cfg.common.data,
         GtSource::SynthNpy,
         units,
         Device::Cpu,
@@ -132,7 +133,7 @@ fn run(fusion: Fusion, steps: u64) -> Outcome {
         &model.nets,
         &raw,
         &test,
-        &cfg.data,
+        &cfg.common.data,
         GtSource::SynthNpy,
         units,
         Device::Cpu,

@@ -22,14 +22,14 @@ use fd_metrics::{eigen_metrics, EigenConfig, Scaling};
 use fd_nn::FusionModel;
 use fd_synth::SynthDrive;
 use fd_train::eval::{load_eval_frame, read_gt, GtSource};
-use fd_train::refine::{
-    initial_refine_model, predict_refined_disparity, train_refine, RefineRunConfig,
-};
-use fd_train::teacher::{
+use fd_train::run::latest_checkpoint;
+use fd_train::stage2::teacher::{
     generate_teacher, read_teacher, teacher_frame, Stage1Model, TeacherConfig, TeacherOutcome,
 };
-use fd_train::trainer::latest_checkpoint;
-use fd_train::{train, RunConfig};
+use fd_train::stage2::{
+    initial_refine_model, predict_refined_disparity, train_refine, RefineRunConfig,
+};
+use fd_train::{train, RunCommon, RunConfig};
 use tch::Device;
 
 /// libtorch's RNG is global: runs in parallel test threads would perturb each other's init.
@@ -60,12 +60,12 @@ fn setup(steps: u64) -> Setup {
     let root = tmp.path().to_owned();
     let drive = synth::drive(&root.join("data"), 12, 384, 128);
     let mut cfg = synth::run_config(&drive, &root.join("stage1"), [64, 192]);
-    cfg.torch_threads = 1;
-    cfg.data.workers = 1;
-    cfg.optim.batch_size = 2;
-    cfg.optim.lr = Some(2e-4);
-    cfg.optim.epochs = Some(1000);
-    cfg.optim.max_steps = Some(steps);
+    cfg.common.torch_threads = 1;
+    cfg.common.data.workers = 1;
+    cfg.common.optim.batch_size = 2;
+    cfg.common.optim.lr = Some(2e-4);
+    cfg.common.optim.epochs = Some(1000);
+    cfg.common.optim.max_steps = Some(steps);
     let t = Instant::now();
     // Every 5-step epoch writes a checkpoint with all networks and Adam moments: keep the newest.
     let mut previous: Option<PathBuf> = None;
@@ -93,23 +93,26 @@ fn setup(steps: u64) -> Setup {
 
 fn refine_config(s: &Setup, teacher_dir: &Path, out: &str, steps: u64) -> RefineRunConfig {
     let mut cfg = RefineRunConfig {
+        common: RunCommon {
+            data_dir: s.drive.root.clone(),
+            train_split: s.drive.split_dir.join("train_files.txt"),
+            data: s.stage1_cfg.common.data.clone(),
+            seed: 1,
+            checkpoint_every: 0,
+            val_every: 0,
+            val_gt: GtSource::SynthNpy,
+            torch_threads: 1,
+            ..RunCommon::default()
+        },
         stage1_checkpoint: s.stage1_dir.clone(),
         teacher_dir: teacher_dir.to_owned(),
-        data_dir: s.drive.root.clone(),
-        train_split: s.drive.split_dir.join("train_files.txt"),
         out_dir: s.root.join(out),
-        data: s.stage1_cfg.data.clone(),
-        seed: 1,
-        checkpoint_every: 0,
-        val_every: 0,
-        val_gt: GtSource::SynthNpy,
-        torch_threads: 1,
         ..RefineRunConfig::default()
     };
-    cfg.optim.batch_size = 2;
-    cfg.optim.lr = Some(2e-4);
-    cfg.optim.epochs = Some(1000);
-    cfg.optim.max_steps = Some(steps);
+    cfg.common.optim.batch_size = 2;
+    cfg.common.optim.lr = Some(2e-4);
+    cfg.common.optim.epochs = Some(1000);
+    cfg.common.optim.max_steps = Some(steps);
     cfg
 }
 
@@ -152,7 +155,7 @@ fn refine_errors(
 ) -> (Mean, Mean, f64) {
     let raw = KittiRaw::new(&s.drive.root);
     let stage1 = Stage1Model::load(&s.stage1_dir, Device::Cpu).unwrap();
-    let data = stage1.data_config(&s.stage1_cfg.data);
+    let data = stage1.data_config(&s.stage1_cfg.common.data);
     let sampler = BeamSampler::new(data.beams.clone()).unwrap();
     let (mut vs_gt, mut vs_teacher) = (Mean::default(), Mean::default());
     let mut secs = 0.0;
@@ -215,7 +218,7 @@ fn scenario(s1_steps: u64, s2_steps: u64) -> Figures {
 
     // The teacher beats the (LiDAR median-scaled, metric) stage-1 depth against the GT, on
     // both cameras.
-    let data = stage1.data_config(&s.stage1_cfg.data);
+    let data = stage1.data_config(&s.stage1_cfg.common.data);
     let sampler = BeamSampler::new(data.beams.clone()).unwrap();
     let (mut s1, mut gdc, mut s1_right, mut gdc_right) = Default::default();
     let (mut gdc_s, mut s1_s) = (0.0, 0.0);
@@ -257,10 +260,10 @@ fn scenario(s1_steps: u64, s2_steps: u64) -> Figures {
     // The fresh RefineNet predicts ≈ 0.2 m everywhere, so the official 2 m gate would leave the
     // distillation empty; without the gate the term pulls it towards the teacher at once.
     cfg.loss.distill_gate_warmup_steps = env_steps("FD_REFINE_WARMUP", steps);
-    cfg.optim.lr = Some(env_steps("FD_REFINE_LR_E6", 100) as f64 * 1e-6);
+    cfg.common.optim.lr = Some(env_steps("FD_REFINE_LR_E6", 100) as f64 * 1e-6);
     let init = env_steps("FD_REFINE_INIT_M", 10);
     cfg.loss.init_depth_m = (init > 0).then_some(init as f64);
-    let initial = initial_refine_model(&stage1, &cfg.loss, cfg.seed).unwrap();
+    let initial = initial_refine_model(&stage1, &cfg.loss, cfg.common.seed).unwrap();
     let t = Instant::now();
     let summary = train_refine(&cfg, &mut |r| {
         if r.step % 4 == 0 {
@@ -378,10 +381,11 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     .unwrap();
     assert!(t.failed.is_empty(), "{:?}", t.failed);
 
-    let base = |out: &str| RefineRunConfig {
-        checkpoint_every: 2,
-        keep_checkpoints: 2,
-        ..refine_config(&s, &cache, out, 5)
+    let base = |out: &str| {
+        let mut cfg = refine_config(&s, &cache, out, 5);
+        cfg.common.checkpoint_every = 2;
+        cfg.common.keep_checkpoints = 2;
+        cfg
     };
     let full = train_refine(&base("full"), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(full.steps, 5);
@@ -406,7 +410,10 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
         .ends_with("step_00000002"));
     let resumed = train_refine(
         &RefineRunConfig {
-            resume: true,
+            common: RunCommon {
+                resume: true,
+                ..cfg.common.clone()
+            },
             ..cfg.clone()
         },
         &mut |_| ControlFlow::Continue(()),
@@ -429,7 +436,11 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     assert!(log.starts_with("step,epoch,lr,total,distill,distill_valid,"));
 
     // A missing teacher is an error naming the frame, unless allowed.
-    std::fs::remove_file(fd_train::teacher::teacher_path(&cache, &train_frames[0])).unwrap();
+    std::fs::remove_file(fd_train::stage2::teacher::teacher_path(
+        &cache,
+        &train_frames[0],
+    ))
+    .unwrap();
     let err = train_refine(&base("missing"), &mut |_| ControlFlow::Continue(())).unwrap_err();
     assert!(err.to_string().contains("no teacher"), "{err}");
 }

@@ -10,8 +10,8 @@ use std::sync::Mutex;
 use common::synth;
 use fd_nn::Fusion;
 use fd_nn::FusionModel;
+use fd_train::run::latest_checkpoint;
 use fd_train::train;
-use fd_train::trainer::latest_checkpoint;
 use tch::Device;
 
 /// libtorch's RNG is global: runs in parallel test threads would perturb each other's init.
@@ -24,15 +24,15 @@ fn interrupted_training_resumes_to_the_same_step_and_weights() {
     let drive = synth::drive(&tmp.path().join("data"), 12, 128, 64);
     let base = |out: &str| {
         let mut cfg = synth::run_config(&drive, &tmp.path().join(out), [64, 128]);
-        cfg.optim.batch_size = 2;
-        cfg.optim.max_steps = Some(5);
-        cfg.optim.lr = Some(1e-4);
+        cfg.common.optim.batch_size = 2;
+        cfg.common.optim.max_steps = Some(5);
+        cfg.common.optim.lr = Some(1e-4);
         // The image-only depth net and image-only pose keep the checkpoints small.
         cfg.model.fusion = Fusion::ImageOnly;
         cfg.model.pose_pdr = false;
-        cfg.checkpoint_every = 2;
+        cfg.common.checkpoint_every = 2;
         // Every checkpoint stays, so the test can look at each.
-        cfg.keep_checkpoints = 0;
+        cfg.common.keep_checkpoints = 0;
         cfg
     };
     let full_cfg = base("full");
@@ -54,7 +54,10 @@ fn interrupted_training_resumes_to_the_same_step_and_weights() {
     assert!(latest.ends_with("step_00000002"), "{}", latest.display());
 
     let resumed_cfg = fd_train::RunConfig {
-        resume: true,
+        common: fd_train::RunCommon {
+            resume: true,
+            ..cfg.common.clone()
+        },
         ..cfg.clone()
     };
     let resumed = train(&resumed_cfg, &mut |_| ControlFlow::Continue(())).expect("resumed run");
@@ -97,17 +100,17 @@ fn non_finite_weights_or_loss_stop_the_run_and_keep_the_last_good_checkpoint() {
     let tmp = tempfile::tempdir().unwrap();
     let drive = synth::drive(&tmp.path().join("data"), 10, 128, 64);
     let mut cfg = synth::run_config(&drive, &tmp.path().join("run"), [64, 128]);
-    cfg.optim.batch_size = 2;
+    cfg.common.optim.batch_size = 2;
     // Three steps are one epoch of this drive: the run ends with a checkpoint at an epoch end.
-    cfg.optim.max_steps = Some(3);
-    cfg.checkpoint_every = 1;
+    cfg.common.optim.max_steps = Some(3);
+    cfg.common.checkpoint_every = 1;
     cfg.model.fusion = Fusion::ImageOnly;
     cfg.model.pose_pdr = false;
     train(&cfg, &mut |_| ControlFlow::Continue(())).expect("three good steps");
 
     // A NaN learning rate is refused before anything runs.
     let mut nan_lr = cfg.clone();
-    nan_lr.optim.lr = Some(f64::NAN);
+    nan_lr.common.optim.lr = Some(f64::NAN);
     let msg = train(&nan_lr, &mut |_| ControlFlow::Continue(()))
         .unwrap_err()
         .to_string();
@@ -116,9 +119,9 @@ fn non_finite_weights_or_loss_stop_the_run_and_keep_the_last_good_checkpoint() {
     // A finite learning rate too large for float32 makes the weights infinite at step 4: with
     // a checkpoint due after it, the weight check stops the run before writing it.
     let mut blow_up = cfg.clone();
-    blow_up.resume = true;
-    blow_up.optim.max_steps = Some(6);
-    blow_up.optim.lr = Some(1e39);
+    blow_up.common.resume = true;
+    blow_up.common.optim.max_steps = Some(6);
+    blow_up.common.optim.lr = Some(1e39);
     let msg = train(&blow_up, &mut |_| ControlFlow::Continue(()))
         .unwrap_err()
         .to_string();
@@ -139,7 +142,7 @@ fn non_finite_weights_or_loss_stop_the_run_and_keep_the_last_good_checkpoint() {
 
     // With no checkpoint due after step 4 (the next epoch ends at step 6), the NaN loss of
     // step 5 stops it, naming the same checkpoint.
-    blow_up.checkpoint_every = 0;
+    blow_up.common.checkpoint_every = 0;
     let msg = train(&blow_up, &mut |_| ControlFlow::Continue(()))
         .unwrap_err()
         .to_string();

@@ -18,7 +18,7 @@ use fd_geom::DepthMap;
 use fd_kitti::colormap::{colorize_error, write_colormap_png, ColorizeOptions, ErrorMapOptions};
 use fd_kitti::{Camera, KittiRaw};
 use fd_train::eval::GtSource;
-use fd_train::RunConfig;
+use fd_train::{RunCommon, RunConfig};
 use rayon::prelude::*;
 use std::path::Path;
 
@@ -107,27 +107,30 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if args.train_steps > 0 {
         let size = crate::args::parse_size(&args.size)?;
         let mut cfg = RunConfig {
-            data_dir: data.clone(),
-            train_split: drive.split_dir.join("train_files.txt"),
-            val_split: Some(drive.split_dir.join("val_files.txt")),
+            common: RunCommon {
+                data_dir: data.clone(),
+                train_split: drive.split_dir.join("train_files.txt"),
+                val_split: Some(drive.split_dir.join("val_files.txt")),
+                seed: args.seed,
+                checkpoint_every: 100,
+                val_every: 0,
+                val_max_frames: 8,
+                val_gt: GtSource::SynthNpy,
+                torch_threads: args.threads,
+                ..RunCommon::default()
+            },
             out_dir: out.join("train"),
-            seed: args.seed,
-            checkpoint_every: 100,
-            val_every: 0,
-            val_max_frames: 8,
-            val_gt: GtSource::SynthNpy,
-            torch_threads: args.threads,
             ..RunConfig::default()
         };
-        cfg.data.input_hw = [size.height, size.width];
+        cfg.common.data.input_hw = [size.height, size.width];
         // The official pad-and-pool map needs a network at least half the native size; the
         // small CPU network places the LiDAR with the image resize instead.
-        cfg.data.lidar_alignment = fd_geom::LidarAlignment::Aligned;
+        cfg.common.data.lidar_alignment = fd_geom::LidarAlignment::Aligned;
         // A short run: batch 4 at twice the official rate, one schedule step for the whole run.
-        cfg.optim.batch_size = 4;
-        cfg.optim.lr = Some(2e-4);
-        cfg.optim.epochs = Some(10_000);
-        cfg.optim.max_steps = Some(args.train_steps);
+        cfg.common.optim.batch_size = 4;
+        cfg.common.optim.lr = Some(2e-4);
+        cfg.common.optim.epochs = Some(10_000);
+        cfg.common.optim.max_steps = Some(args.train_steps);
         eprintln!(
             "[6/7] training stage 1 (DepthNet + PoseNet, {}x{}, batch 4) for {} steps into {}",
             size.width,

@@ -21,7 +21,7 @@ use std::path::Path;
 
 /// The data pipeline settings a checkpoint was trained with (no augmentation).
 pub(crate) fn data_config_for(meta: &CheckpointMeta) -> DataConfig {
-    fd_train::teacher::data_config_for(meta, &DataConfig::default())
+    fd_train::stage2::teacher::data_config_for(meta, &DataConfig::default())
 }
 
 /// Loads a checkpoint folder (ours or official) for inference.
@@ -196,7 +196,7 @@ pub(crate) fn evaluate_model(
         let r = (|| -> Result<()> {
             let frame = load_eval_frame(raw, f, &data_cfg, &sampler)?;
             let disp = if refined {
-                fd_train::refine::predict_refined_disparity(&model.nets, &frame, &data_cfg, device)?
+                fd_train::stage2::predict_refined_disparity(&model.nets, &frame, &data_cfg, device)?
             } else {
                 predict_disparity(&model.nets, &frame, device)?
             };

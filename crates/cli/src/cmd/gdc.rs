@@ -128,7 +128,7 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
     if args.threads > 0 {
         tch::set_num_threads(args.threads as i32);
     }
-    let cfg = fd_train::teacher::TeacherConfig {
+    let cfg = fd_train::stage2::teacher::TeacherConfig {
         gdc: params(args),
         lidar_depth: args.lidar_depth.into(),
         overwrite: args.overwrite,
@@ -140,9 +140,9 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
     let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
     let pb = crate::progress::bar(total as u64, "frames");
     let mut failures = Vec::new();
-    let mut progress = |p: &fd_train::teacher::TeacherProgress| {
+    let mut progress = |p: &fd_train::stage2::teacher::TeacherProgress| {
         use std::ops::ControlFlow;
-        if let fd_train::teacher::TeacherOutcome::Failed(e) = p.outcome {
+        if let fd_train::stage2::teacher::TeacherOutcome::Failed(e) = p.outcome {
             let msg = format!("{}: {e}", super::frame_label(p.frame));
             pb.println(format!("error: {msg}"));
             failures.push(msg);
@@ -150,7 +150,7 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
         pb.set_position(p.done as u64);
         ControlFlow::Continue(())
     };
-    let summary = fd_train::teacher::generate_teacher_for_split(
+    let summary = fd_train::stage2::teacher::generate_teacher_for_split(
         model,
         &args.split.data,
         &args.split.split,

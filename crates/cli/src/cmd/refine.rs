@@ -4,7 +4,7 @@
 
 use crate::args::RefineArgs;
 use anyhow::{Context, Result};
-use fd_train::refine::{RefineLossConfig, RefineRunConfig};
+use fd_train::stage2::{RefineLossConfig, RefineRunConfig};
 
 /// The configuration file (or the defaults) with the flags applied on top.
 fn run_config(args: &RefineArgs) -> Result<RefineRunConfig> {
@@ -12,7 +12,7 @@ fn run_config(args: &RefineArgs) -> Result<RefineRunConfig> {
         Some(path) => super::train::read_config(path)?,
         None => RefineRunConfig::default(),
     };
-    super::train::apply_run_flags!(cfg, args.run);
+    super::train::apply_run_flags(&mut cfg.common, &mut cfg.out_dir, &args.run);
     if let Some(v) = &args.stage1 {
         cfg.stage1_checkpoint = v.clone();
     }
@@ -34,7 +34,7 @@ pub fn run(args: RefineArgs) -> Result<()> {
     for (what, path, flag) in [
         ("stage-1 checkpoint", &cfg.stage1_checkpoint, "--stage1"),
         ("teacher cache", &cfg.teacher_dir, "--teacher"),
-        ("data root", &cfg.data_dir, "--data"),
+        ("data root", &cfg.common.data_dir, "--data"),
     ] {
         anyhow::ensure!(
             path.is_dir(),
@@ -43,12 +43,12 @@ pub fn run(args: RefineArgs) -> Result<()> {
         );
     }
     anyhow::ensure!(
-        cfg.train_split.is_file(),
+        cfg.common.train_split.is_file(),
         "training split `{}` is not a file (give --split)",
-        cfg.train_split.display()
+        cfg.common.train_split.display()
     );
     let summary = super::train::with_progress(|progress| {
-        fd_train::refine::train_refine(&cfg, progress)
+        fd_train::stage2::train_refine(&cfg, progress)
             .with_context(|| format!("stage-2 training into {}", cfg.out_dir.display()))
     })?;
     super::train::print_summary("trained the RefineNet", &summary);

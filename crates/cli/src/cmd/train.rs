@@ -1,14 +1,14 @@
 //! `fusiondepth train`: stage-1 training (DepthNet + PoseNet) with a progress bar showing the
 //! loss, samples/s and ETA; validation lines and checkpoints are printed as they happen.
 
-use crate::args::{FusionArg, GtSourceArg, LidarLossArg, TrainArgs};
+use crate::args::{FusionArg, GtSourceArg, LidarLossArg, RunFlags, TrainArgs};
 use anyhow::{Context, Result};
 use fd_geom::sparsify::{BeamRows, BeamSelection};
 use fd_nn::Fusion;
 use fd_train::eval::{GtSource, Protocol};
-use fd_train::{LidarLoss, RunConfig, StepReport, TrainSummary};
+use fd_train::{LidarLoss, RunCommon, RunConfig, StepReport, TrainSummary};
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Reads a run configuration (stage 1 or 2): TOML for `.toml`, JSON otherwise; unknown keys
 /// are errors either way.
@@ -45,57 +45,54 @@ pub(crate) fn gt_source(arg: GtSourceArg) -> GtSource {
     }
 }
 
-/// Applies the [`crate::args::RunFlags`] `$flags` to `$cfg`, a `RunConfig` or a
-/// `RefineRunConfig` (their shared fields have the same names and types).
-macro_rules! apply_run_flags {
-    ($cfg:expr, $flags:expr) => {{
-        let (cfg, f) = (&mut $cfg, &$flags);
-        if let Some(v) = &f.data {
-            cfg.data_dir = v.clone();
-        }
-        if let Some(v) = &f.split {
-            cfg.train_split = v.clone();
-        }
-        if let Some(v) = &f.val_split {
-            cfg.val_split = Some(v.clone());
-        }
-        if let Some(v) = &f.out {
-            cfg.out_dir = v.clone();
-        }
-        if let Some(v) = f.batch_size {
-            cfg.optim.batch_size = v;
-        }
-        if let Some(v) = f.epochs {
-            cfg.optim.epochs = Some(v);
-        }
-        if let Some(v) = f.lr {
-            cfg.optim.lr = Some(v);
-        }
-        if let Some(v) = f.max_steps {
-            cfg.optim.max_steps = Some(v);
-        }
-        if let Some(v) = &f.device {
-            cfg.device = v.clone();
-        }
-        if let Some(v) = f.threads {
-            cfg.torch_threads = v;
-        }
-        if let Some(v) = f.checkpoint_every {
-            cfg.checkpoint_every = v;
-        }
-        if let Some(v) = f.val_every {
-            cfg.val_every = v;
-        }
-        if let Some(v) = f.keep_checkpoints {
-            cfg.keep_checkpoints = v;
-        }
-        if let Some(v) = f.val_gt {
-            cfg.val_gt = $crate::cmd::train::gt_source(v);
-        }
-        cfg.resume |= f.resume;
-    }};
+/// Applies the [`RunFlags`] shared by `train` and `refine` to either stage's run configuration:
+/// its common part and its output folder (which stays with each stage because the two default
+/// to different folders).
+pub(crate) fn apply_run_flags(cfg: &mut RunCommon, out_dir: &mut PathBuf, f: &RunFlags) {
+    if let Some(v) = &f.data {
+        cfg.data_dir = v.clone();
+    }
+    if let Some(v) = &f.split {
+        cfg.train_split = v.clone();
+    }
+    if let Some(v) = &f.val_split {
+        cfg.val_split = Some(v.clone());
+    }
+    if let Some(v) = &f.out {
+        *out_dir = v.clone();
+    }
+    if let Some(v) = f.batch_size {
+        cfg.optim.batch_size = v;
+    }
+    if let Some(v) = f.epochs {
+        cfg.optim.epochs = Some(v);
+    }
+    if let Some(v) = f.lr {
+        cfg.optim.lr = Some(v);
+    }
+    if let Some(v) = f.max_steps {
+        cfg.optim.max_steps = Some(v);
+    }
+    if let Some(v) = &f.device {
+        cfg.device = v.clone();
+    }
+    if let Some(v) = f.threads {
+        cfg.torch_threads = v;
+    }
+    if let Some(v) = f.checkpoint_every {
+        cfg.checkpoint_every = v;
+    }
+    if let Some(v) = f.val_every {
+        cfg.val_every = v;
+    }
+    if let Some(v) = f.keep_checkpoints {
+        cfg.keep_checkpoints = v;
+    }
+    if let Some(v) = f.val_gt {
+        cfg.val_gt = gt_source(v);
+    }
+    cfg.resume |= f.resume;
 }
-pub(crate) use apply_run_flags;
 
 /// The configuration file (or the official defaults) with the flags applied on top.
 pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
@@ -103,10 +100,10 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
         Some(path) => read_config(path)?,
         None => RunConfig::default(),
     };
-    apply_run_flags!(cfg, args.run);
+    apply_run_flags(&mut cfg.common, &mut cfg.out_dir, &args.run);
     if let Some(size) = &args.size {
         let s = crate::args::parse_size(size)?;
-        cfg.data.input_hw = [s.height, s.width];
+        cfg.common.data.input_hw = [s.height, s.width];
     }
     if let Some(v) = args.fusion {
         cfg.model.fusion = fusion(v);
@@ -120,26 +117,26 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     }
     if let Some(points) = args.random {
         anyhow::ensure!(points > 0, "--random must be at least 1");
-        cfg.data.beams = BeamSelection::Random {
+        cfg.common.data.beams = BeamSelection::Random {
             points,
-            seed: args.seed.unwrap_or(cfg.seed),
+            seed: args.seed.unwrap_or(cfg.common.seed),
         };
     } else if let Some(rows) = &args.rows {
-        cfg.data.beams = BeamSelection::Rows(BeamRows::new(rows.clone())?);
+        cfg.common.data.beams = BeamSelection::Rows(BeamRows::new(rows.clone())?);
     } else if let Some(preset) = args.beams {
-        cfg.data.beams = BeamSelection::Rows(super::sparsify::preset_rows(preset));
+        cfg.common.data.beams = BeamSelection::Rows(super::sparsify::preset_rows(preset));
     }
     if args.full_scan {
-        cfg.data.lidar_input = fd_nn::LidarInput::FullScan;
+        cfg.common.data.lidar_input = fd_nn::LidarInput::FullScan;
     }
     if let Some(v) = &args.imagenet {
         cfg.model.imagenet = Some(v.clone());
     }
     if let Some(v) = args.workers {
-        cfg.data.workers = v;
+        cfg.common.data.workers = v;
     }
     if let Some(v) = args.seed {
-        cfg.seed = v;
+        cfg.common.seed = v;
     }
     if let Some(root) = &args.completion_root {
         cfg.completion.get_or_insert_with(Default::default).root = root.clone();
@@ -177,8 +174,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         return super::train::print_config(&cfg);
     }
     anyhow::ensure!(
-        !cfg.data_dir.as_os_str().is_empty()
-            && (!cfg.train_split.as_os_str().is_empty() || cfg.completion.is_some()),
+        !cfg.common.data_dir.as_os_str().is_empty()
+            && (!cfg.common.train_split.as_os_str().is_empty() || cfg.completion.is_some()),
         "give the data root and the training split (--data, --split, or a --config), or \
          --data and --completion-root for depth completion"
     );
@@ -190,9 +187,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         );
     }
     anyhow::ensure!(
-        cfg.data_dir.is_dir(),
+        cfg.common.data_dir.is_dir(),
         "data root {} is not a folder",
-        cfg.data_dir.display()
+        cfg.common.data_dir.display()
     );
     let summary = train_with_progress(&cfg)?;
     print_summary("trained", &summary);

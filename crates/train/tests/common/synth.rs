@@ -6,7 +6,7 @@ use fd_geom::LidarAlignment;
 use fd_synth::{generate_drive, SynthConfig, SynthDrive};
 use fd_train::data::ResizeFilter;
 use fd_train::eval::GtSource;
-use fd_train::RunConfig;
+use fd_train::{RunCommon, RunConfig};
 
 /// A drive of `frames` frames at `width`×`height` under `out`.
 pub fn drive(out: &Path, frames: usize, width: usize, height: usize) -> SynthDrive {
@@ -23,20 +23,23 @@ pub fn drive(out: &Path, frames: usize, width: usize, height: usize) -> SynthDri
 /// A small CPU run over `drive` at `input_hw`.
 pub fn run_config(drive: &SynthDrive, out: &Path, input_hw: [usize; 2]) -> RunConfig {
     let mut cfg = RunConfig {
-        data_dir: drive.root.clone(),
-        train_split: drive.split_dir.join("train_files.txt"),
-        val_split: None,
+        common: RunCommon {
+            data_dir: drive.root.clone(),
+            train_split: drive.split_dir.join("train_files.txt"),
+            val_split: None,
+            seed: 1,
+            val_gt: GtSource::SynthNpy,
+            checkpoint_every: 0,
+            val_every: 0,
+            torch_threads: 2,
+            ..RunCommon::default()
+        },
         out_dir: out.to_owned(),
-        seed: 1,
-        val_gt: GtSource::SynthNpy,
-        checkpoint_every: 0,
-        val_every: 0,
-        torch_threads: 2,
         ..RunConfig::default()
     };
-    cfg.data.input_hw = input_hw;
-    cfg.data.resize = ResizeFilter::Triangle;
-    cfg.data.lidar_alignment = LidarAlignment::Pad;
-    cfg.data.workers = 2;
+    cfg.common.data.input_hw = input_hw;
+    cfg.common.data.resize = ResizeFilter::Triangle;
+    cfg.common.data.lidar_alignment = LidarAlignment::Pad;
+    cfg.common.data.workers = 2;
     cfg
 }

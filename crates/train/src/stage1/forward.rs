@@ -10,9 +10,9 @@ use fd_nn::nets::DepthInput;
 use fd_nn::pose::RelPose;
 use fd_nn::{FusionNets, PerScale, PoseNet, SourcePoses};
 
-use crate::batch::TrainBatch;
-use crate::losses::{stage1_losses, CommonInputs, LossConfig, LossTerms, ScaleInputs};
-use crate::warp::{warp, GridConvention};
+use crate::data::TrainBatch;
+use crate::stage1::losses::{stage1_losses, CommonInputs, LossConfig, LossTerms, ScaleInputs};
+use crate::stage1::warp::{warp, GridConvention};
 use crate::TrainError;
 
 /// What one stage-1 forward computed.

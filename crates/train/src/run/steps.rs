@@ -1,26 +1,24 @@
 //! The optimisation loop both stages run: epochs of seeded batches from a background loader, a
 //! per-step torch seed, a NaN stop (loss before each step, weights before each checkpoint),
 //! Adam, the effective config and a CSV loss log written from the first step, validation and
-//! checkpoints every N steps and at epoch ends, and a progress report after every step. A stage supplies its loader,
-//! its losses, its validation and its checkpoint writer ([`StepStage`]).
+//! checkpoints every N steps and at epoch ends, and a progress report after every step. A stage
+//! supplies its loader, its losses ([`StepLosses`]), its validation and its checkpoint writer
+//! ([`StepStage`]); the loop knows nothing else of it.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use serde::de::DeserializeOwned;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tch::Tensor;
 
 use crate::adam::Adam;
 use crate::data::{epoch_batches, Loader};
 use crate::eval::EvalSummary;
-use crate::losses::LossTerms;
-use crate::refine::RefineLossTerms;
-use crate::trainer::{
-    append_line, write_file_atomic, LossLog, OptimConfig, Schedule, StepReport, TrainSummary,
-    STATE_FILE,
-};
+use crate::run::checkpoint::write_file_atomic;
+use crate::run::common::{OptimConfig, Schedule};
+use crate::run::log::{append_line, LossLog};
+use crate::run::state::RunState;
 use crate::TrainError;
 
 /// The effective run configuration, written into the run folder when the loop starts.
@@ -30,46 +28,46 @@ pub const RUN_CONFIG_FILE: &str = "run_config.json";
 /// dies) before its first checkpoint still shows its losses.
 const LOG_WRITE_INTERVAL: Duration = Duration::from_secs(10);
 
-/// Resume state stored next to each checkpoint: the counters and the run's config `C`.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct RunState<C> {
-    /// Steps done.
+/// What the progress callback sees after every step.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepReport {
+    /// Optimiser steps done.
     pub step: u64,
-    /// Epoch in progress.
+    /// Total steps of the run.
+    pub total_steps: u64,
+    /// Current epoch (0-based).
     pub epoch: u64,
-    /// Batches of that epoch already done.
-    pub batch_in_epoch: u64,
-    /// Adam's bias-correction counter.
-    pub adam_steps: u64,
-    /// The config of the run.
-    pub config: C,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Total loss of this step.
+    pub loss: f64,
+    /// Named loss terms.
+    pub terms: Vec<(String, f64)>,
+    /// Training throughput over the run so far.
+    pub samples_per_s: f64,
+    /// Estimated seconds left.
+    pub eta_s: f64,
+    /// Validation result, when one ran after this step.
+    pub val: Option<EvalSummary>,
+    /// Checkpoint written after this step.
+    pub checkpoint: Option<PathBuf>,
 }
 
-impl<C: Clone + DeserializeOwned> RunState<C> {
-    /// A fresh run of `config`.
-    pub fn new(config: &C) -> Self {
-        Self {
-            step: 0,
-            epoch: 0,
-            batch_in_epoch: 0,
-            adam_steps: 0,
-            config: config.clone(),
-        }
-    }
-
-    /// Takes the counters of the state saved in checkpoint `dir` (the config stays this run's).
-    pub(crate) fn resume_from(&mut self, dir: &Path) -> Result<(), TrainError> {
-        let path = dir.join(STATE_FILE);
-        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let old: RunState<C> =
-            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
-        self.step = old.step;
-        self.epoch = old.epoch;
-        self.batch_in_epoch = old.batch_in_epoch;
-        self.adam_steps = old.adam_steps;
-        Ok(())
-    }
+/// What a finished run returns.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Steps done in total (including before a resume).
+    pub steps: u64,
+    /// Steps done by this call.
+    pub steps_this_run: u64,
+    /// The newest checkpoint.
+    pub last_checkpoint: Option<PathBuf>,
+    /// Last validation.
+    pub last_val: Option<EvalSummary>,
+    /// Mean training throughput of this call.
+    pub samples_per_s: f64,
+    /// Whether the callback stopped the run early.
+    pub stopped_by_callback: bool,
 }
 
 /// The settings of [`run_step_loop`].
@@ -137,26 +135,6 @@ pub(crate) trait StepLosses {
     fn total(&self) -> &Tensor;
     /// `(name, value)` pairs for the log, `total` first.
     fn named(&self) -> Vec<(String, f64)>;
-}
-
-impl StepLosses for LossTerms {
-    fn total(&self) -> &Tensor {
-        &self.total
-    }
-
-    fn named(&self) -> Vec<(String, f64)> {
-        LossTerms::named(self)
-    }
-}
-
-impl StepLosses for RefineLossTerms {
-    fn total(&self) -> &Tensor {
-        &self.total
-    }
-
-    fn named(&self) -> Vec<(String, f64)> {
-        RefineLossTerms::named(self)
-    }
 }
 
 /// One stage's part of [`run_step_loop`].

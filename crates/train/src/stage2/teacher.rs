@@ -25,6 +25,7 @@ use fd_nn::{CheckpointMeta, FusionModel};
 
 use crate::data::{DataConfig, ResizeFilter};
 use crate::eval::{load_eval_frame, predict_disparity, EvalFrame};
+use crate::run::checkpoint::write_file_atomic;
 use crate::TrainError;
 
 /// A loaded stage-1 model: networks, metadata and where they came from.
@@ -344,7 +345,7 @@ fn check_cache_info(cache_dir: &Path, info: &CacheInfo, overwrite: bool) -> Resu
         return Ok(());
     }
     let json = serde_json::to_vec_pretty(info).map_err(|e| TrainError::json("teacher info", e))?;
-    crate::trainer::write_file_atomic(&path, &json)
+    write_file_atomic(&path, &json)
 }
 
 /// Computes and caches the teacher of every frame in `frames` under `cache_dir` (see

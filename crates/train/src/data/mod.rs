@@ -34,9 +34,11 @@ use fd_kitti::split::read_split;
 use fd_kitti::{FrameRef, KittiRaw};
 use fd_nn::{Intrinsics, LidarInput, PerScale};
 
-use crate::batch::{PerFrame, TrainBatch};
 use crate::TrainError;
 
+pub mod batch;
+
+pub use batch::{PerFrame, TrainBatch};
 pub use fd_nn::ResizeFilter;
 
 /// torchvision `ColorJitter` ranges.

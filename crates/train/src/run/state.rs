@@ -1,0 +1,52 @@
+//! The resume state of a run, stored next to each checkpoint: the step counters and the run's
+//! configuration.
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::run::checkpoint::STATE_FILE;
+use crate::TrainError;
+
+/// Resume state stored next to each checkpoint: the counters and the run's config `C`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunState<C> {
+    /// Steps done.
+    pub step: u64,
+    /// Epoch in progress.
+    pub epoch: u64,
+    /// Batches of that epoch already done.
+    pub batch_in_epoch: u64,
+    /// Adam's bias-correction counter.
+    pub adam_steps: u64,
+    /// The config of the run.
+    pub config: C,
+}
+
+impl<C: Clone + DeserializeOwned> RunState<C> {
+    /// A fresh run of `config`.
+    pub fn new(config: &C) -> Self {
+        Self {
+            step: 0,
+            epoch: 0,
+            batch_in_epoch: 0,
+            adam_steps: 0,
+            config: config.clone(),
+        }
+    }
+
+    /// Takes the counters of the state saved in checkpoint `dir` (the config stays this run's).
+    pub(crate) fn resume_from(&mut self, dir: &Path) -> Result<(), TrainError> {
+        let path = dir.join(STATE_FILE);
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        let old: RunState<C> =
+            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
+        self.step = old.step;
+        self.epoch = old.epoch;
+        self.batch_in_epoch = old.batch_in_epoch;
+        self.adam_steps = old.adam_steps;
+        Ok(())
+    }
+}
