@@ -262,8 +262,8 @@ mod tests {
     fn a_half_depth_prediction_is_half_wrong_unless_median_scaled() {
         let (_tmp, gt, pred) = folders(0.5);
         let mut calls = 0;
-        let metric = evaluate_folders(&gt, &pred, &eigen(Scaling::None), &mut || calls += 1)
-            .unwrap();
+        let metric =
+            evaluate_folders(&gt, &pred, &eigen(Scaling::None), &mut || calls += 1).unwrap();
         assert_eq!(calls, 3);
         assert!((abs_rel(&metric) - 0.5).abs() < 1e-4, "{}", metric.json);
         let median = evaluate_folders(&gt, &pred, &eigen(Scaling::MedianGt), &mut || ()).unwrap();
@@ -294,7 +294,10 @@ mod tests {
         write_depth_npy(&first, &nan).unwrap();
         let e = evaluate_folders(&gt, &pred, &eigen(Scaling::None), &mut || ()).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("000001.npy") && msg.contains("1 of 2560"), "{msg}");
+        assert!(
+            msg.contains("000001.npy") && msg.contains("1 of 2560"),
+            "{msg}"
+        );
 
         std::fs::remove_file(&first).unwrap();
         let e = evaluate_folders(&gt, &pred, &eigen(Scaling::None), &mut || ()).unwrap_err();

@@ -20,7 +20,7 @@ use crate::TrainError;
 
 /// The data pipeline settings a checkpoint was trained with (no augmentation).
 pub fn data_config_for(meta: &CheckpointMeta) -> DataConfig {
-    crate::teacher::data_config_for(meta, &DataConfig::default())
+    crate::stage2::teacher::data_config_for(meta, &DataConfig::default())
 }
 
 /// Whether the model's depth comes from its RefineNet (a stage-2 checkpoint, depth in metres),
@@ -199,7 +199,7 @@ pub fn evaluate_model(
         let r = (|| -> Result<(), TrainError> {
             let frame = load_eval_frame(raw, f, &data_cfg, &sampler)?;
             let disp = if refined {
-                crate::refine::predict_refined_disparity(&model.nets, &frame, &data_cfg, device)?
+                crate::stage2::predict_refined_disparity(&model.nets, &frame, &data_cfg, device)?
             } else {
                 predict_disparity(&model.nets, &frame, device)?
             };

@@ -89,27 +89,9 @@ mod tests {
     use tch::{Device, Kind};
 
     fn intrinsics(h: i64, w: i64) -> (Tensor, Tensor) {
-        let k = Tensor::from_slice(&[
-            0.58 * w as f32,
-            0.,
-            0.5 * w as f32,
-            0.,
-            0.,
-            1.92 * h as f32,
-            0.5 * h as f32,
-            0.,
-            0.,
-            0.,
-            1.,
-            0.,
-            0.,
-            0.,
-            0.,
-            1.,
-        ])
-        .view([4, 4]);
-        let inv = k.inverse();
-        (k, inv)
+        let (k, inv) = fd_nn::Intrinsics::KITTI.pixel_matrices([h as usize, w as usize], 0);
+        let t = |m: &[f32; 16]| Tensor::from_slice(m).view([4, 4]);
+        (t(&k), t(&inv))
     }
 
     #[test]
