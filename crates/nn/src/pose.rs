@@ -66,6 +66,23 @@ pub struct RelPose {
     pub src_from_cur: Tensor,
 }
 
+impl RelPose {
+    /// The pose from the raw prediction: `src_from_cur` from the axis-angle and translation of
+    /// the first frame pair, inverted when the source is the previous frame (`src_is_prev`).
+    pub fn from_prediction(axisangle: Tensor, translation: Tensor, src_is_prev: bool) -> Self {
+        let src_from_cur = transformation_from_parameters(
+            &axisangle.select(1, 0),
+            &translation.select(1, 0),
+            src_is_prev,
+        );
+        Self {
+            axisangle,
+            translation,
+            src_from_cur,
+        }
+    }
+}
+
 /// Poses of the previous and next frame relative to the current one.
 #[derive(Debug)]
 pub struct SourcePoses {
@@ -131,16 +148,7 @@ impl PoseNet {
             _ => None,
         };
         let out = self.forward_pair_t(&rgb, pdr.as_ref(), train);
-        let src_from_cur = transformation_from_parameters(
-            &out.axisangle.select(1, 0),
-            &out.translation.select(1, 0),
-            src_is_prev,
-        );
-        RelPose {
-            axisangle: out.axisangle,
-            translation: out.translation,
-            src_from_cur,
-        }
+        RelPose::from_prediction(out.axisangle, out.translation, src_is_prev)
     }
 
     /// Both source frames (`Trainer.predict_poses`).

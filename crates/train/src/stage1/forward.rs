@@ -4,7 +4,6 @@
 use tch::Tensor;
 
 use fd_nn::geometry::depth_from_disp;
-use fd_nn::geometry::transformation_from_parameters;
 use fd_nn::layers::resize_bilinear;
 use fd_nn::nets::DepthInput;
 use fd_nn::pose::RelPose;
@@ -134,16 +133,7 @@ fn predict_poses(
             _ => rgb_f4,
         };
         let out = net.decoder.forward(&f);
-        let src_from_cur = transformation_from_parameters(
-            &out.axisangle.select(1, 0),
-            &out.translation.select(1, 0),
-            src_is_prev,
-        );
-        RelPose {
-            axisangle: out.axisangle,
-            translation: out.translation,
-            src_from_cur,
-        }
+        RelPose::from_prediction(out.axisangle, out.translation, src_is_prev)
     };
     SourcePoses {
         prev: one(0, true),

@@ -22,7 +22,6 @@ use tch::{Device, Tensor};
 
 use fd_geom::DepthMap;
 use fd_kitti::{FrameRef, KittiRaw};
-use fd_nn::geometry::transformation_from_parameters;
 use fd_nn::nets::{RefineForward, RefineInput};
 use fd_nn::pose::RelPose;
 use fd_nn::refine::RatioWindow;
@@ -125,15 +124,7 @@ fn frozen_poses(
         }
         let rescale = |r: RelPose, invert: bool| {
             let translation = &r.translation * scale;
-            RelPose {
-                src_from_cur: transformation_from_parameters(
-                    &r.axisangle.select(1, 0),
-                    &translation.select(1, 0),
-                    invert,
-                ),
-                axisangle: r.axisangle,
-                translation,
-            }
+            RelPose::from_prediction(r.axisangle, translation, invert)
         };
         SourcePoses {
             prev: rescale(p.prev, true),
