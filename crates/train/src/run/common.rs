@@ -14,6 +14,13 @@ use crate::eval::GtSource;
 use crate::settings::{check_data, invalid, positive};
 use crate::TrainError;
 
+/// Reads the JSON file `path` as a `T` (unknown keys are errors where `T` denies them); the
+/// error names the file.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, TrainError> {
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))
+}
+
 /// Optimiser settings; the schedule is derived from the batch size unless overridden.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

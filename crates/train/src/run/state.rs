@@ -40,9 +40,7 @@ impl<C: Clone + DeserializeOwned> RunState<C> {
     /// Takes the counters of the state saved in checkpoint `dir` (the config stays this run's).
     pub(crate) fn resume_from(&mut self, dir: &Path) -> Result<(), TrainError> {
         let path = dir.join(STATE_FILE);
-        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let old: RunState<C> =
-            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
+        let old: RunState<C> = crate::run::common::read_json(&path)?;
         self.step = old.step;
         self.epoch = old.epoch;
         self.batch_in_epoch = old.batch_in_epoch;

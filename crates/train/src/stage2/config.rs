@@ -138,8 +138,7 @@ impl Default for RefineRunConfig {
 impl RefineRunConfig {
     /// Reads a JSON config (unknown keys are errors).
     pub fn from_json_file(path: &Path) -> Result<Self, TrainError> {
-        let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-        serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))
+        crate::run::common::read_json(path)
     }
 
     /// Checks every number of the run (finite, in range); the error names the config key.

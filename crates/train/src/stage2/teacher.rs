@@ -329,9 +329,7 @@ impl CacheInfo {
 fn check_cache_info(cache_dir: &Path, info: &CacheInfo, overwrite: bool) -> Result<(), TrainError> {
     let path = cache_dir.join(CACHE_INFO_FILE);
     if path.is_file() && !overwrite {
-        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
-        let old: CacheInfo =
-            serde_json::from_slice(&bytes).map_err(|e| TrainError::json(path.display(), e))?;
+        let old: CacheInfo = crate::run::common::read_json(&path)?;
         if &old != info {
             return Err(TrainError::Config(format!(
                 "{}: the cache was made by another teacher ({} step {}, GDC {}); use a new \
