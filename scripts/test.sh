@@ -31,9 +31,11 @@ cargo clippy -p fusiondepth --no-default-features --quiet -- -D warnings
 cargo build -p fusiondepth --no-default-features --quiet
 torch_deps="$(cargo tree -p fusiondepth --no-default-features | grep -c torch || true)"
 [ "$torch_deps" = 0 ] || { echo "the torch-free build depends on torch ($torch_deps lines)"; exit 1; }
-mkdir -p target/lite
-cp target/debug/fusiondepth target/lite/fusiondepth
-bash scripts/lite-smoke.sh target/lite/fusiondepth
+# Cargo's output folder: `target/` unless the caller set CARGO_TARGET_DIR.
+target_dir="${CARGO_TARGET_DIR:-target}"
+mkdir -p "$target_dir/lite"
+cp "$target_dir/debug/fusiondepth" "$target_dir/lite/fusiondepth"
+bash scripts/lite-smoke.sh "$target_dir/lite/fusiondepth"
 echo "== python package (pip install ./crates/python, pytest)"
 bash scripts/test-python.sh
 echo "== cargo test"
