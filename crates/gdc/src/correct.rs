@@ -140,7 +140,7 @@ pub fn correct(
             "these parameters enable voxel subsampling: call correct_subsampled with the mask",
         ));
     }
-    run(pred_depth_m, lidar_m, calib, params, None)
+    on_pool(|| run(pred_depth_m, lidar_m, calib, params, None))
 }
 
 /// [`correct`] restricted to the pseudo-LiDAR pixels of `subsample_mask` (row-major, one per
@@ -157,7 +157,14 @@ pub fn correct_subsampled(
             "a subsample mask was given but params.subsample is false",
         ));
     }
-    run(pred_depth_m, lidar_m, calib, params, Some(subsample_mask))
+    on_pool(|| run(pred_depth_m, lidar_m, calib, params, Some(subsample_mask)))
+}
+
+/// Runs `f` on a rayon worker thread. Called from outside the pool, every parallel loop inside
+/// would hand its work to the pool and put the caller to sleep until it is done: several
+/// thread switches per CG iteration, which cost more than the loop itself on one thread.
+fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
 }
 
 /// [`correct`] over many frames in parallel (rayon), results in input order.
