@@ -79,7 +79,8 @@ pub struct GdcGraph {
     pub depths_m: Vec<f64>,
     /// Rows given uniform weights because their neighbour depths were all equal.
     pub degenerate_rows: usize,
-    timings: GdcTimings,
+    /// Time spent on the stages run so far (the later fields stay zero).
+    pub timings: GdcTimings,
 }
 
 impl GdcGraph {
@@ -91,6 +92,29 @@ impl GdcGraph {
     /// Whether the graph exists (more than k points).
     pub fn has_edges(&self) -> bool {
         !self.neighbors.is_empty()
+    }
+
+    /// Whether these points call for a solve, or why the prediction is kept (from the point
+    /// counts alone, so it holds for [`select_points`]' graphs without edges too).
+    pub fn status(&self) -> GdcStatus {
+        if self.n_points() == self.n_free {
+            GdcStatus::NoAnchors
+        } else if self.n_free == 0 {
+            GdcStatus::NoFreePoints
+        } else if self.n_points() <= self.k {
+            GdcStatus::TooFewPoints
+        } else {
+            GdcStatus::Corrected
+        }
+    }
+
+    /// The anchors' LiDAR depths (m), in point order.
+    pub fn anchor_depths_m(&self, lidar_m: &DepthMap) -> Vec<f64> {
+        let lidar = lidar_m.as_slice();
+        self.point_pixels[self.n_free..]
+            .iter()
+            .map(|&px| f64::from(lidar[px as usize]))
+            .collect()
     }
 
     /// Σᵢ (zᵢ − Σⱼ wᵢⱼ zⱼ)² with z read from `depth_m` at the points' pixels: the quantity GDC
@@ -189,6 +213,42 @@ pub fn build_graph(
     graph_stages(pred_depth_m, lidar_m, calib, params, subsample_mask, true)
 }
 
+/// Stage 1 only (validation, masks, the points and their predicted depths): a [`GdcGraph`]
+/// without edges, for solvers that build the graph themselves (the libtorch GDC).
+pub fn select_points(
+    pred_depth_m: &DepthMap,
+    lidar_m: &DepthMap,
+    calib: &GdcCalib,
+    params: &GdcParams,
+    subsample_mask: Option<&[bool]>,
+) -> Result<GdcGraph, GdcError> {
+    let start = Instant::now();
+    validate(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
+    let masks = compute_masks(pred_depth_m, lidar_m, calib, params, subsample_mask);
+    let mut point_pixels = masks.free_pixels();
+    let n_free = point_pixels.len();
+    point_pixels.extend(masks.anchor_pixels());
+    let pred = pred_depth_m.as_slice();
+    let depths_m = point_pixels
+        .iter()
+        .map(|&px| f64::from(pred[px as usize]))
+        .collect();
+    Ok(GdcGraph {
+        masks,
+        point_pixels,
+        n_free,
+        k: params.k,
+        neighbors: Vec::new(),
+        weights: Vec::new(),
+        depths_m,
+        degenerate_rows: 0,
+        timings: GdcTimings {
+            masks: start.elapsed(),
+            ..GdcTimings::default()
+        },
+    })
+}
+
 /// Stages 1–3; without `always_link`, the neighbours and weights are skipped when there is
 /// nothing to solve (no anchor or no free point).
 fn graph_stages(
@@ -199,35 +259,10 @@ fn graph_stages(
     subsample_mask: Option<&[bool]>,
     always_link: bool,
 ) -> Result<GdcGraph, GdcError> {
-    let start = Instant::now();
-    validate(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
-    let masks = compute_masks(pred_depth_m, lidar_m, calib, params, subsample_mask);
-    let mut point_pixels = masks.free_pixels();
-    let n_free = point_pixels.len();
-    point_pixels.extend(masks.anchor_pixels());
-    let mut timings = GdcTimings {
-        masks: start.elapsed(),
-        ..GdcTimings::default()
-    };
-    let k = params.k;
-    let mut graph = GdcGraph {
-        masks,
-        point_pixels,
-        n_free,
-        k,
-        neighbors: Vec::new(),
-        weights: Vec::new(),
-        depths_m: Vec::new(),
-        degenerate_rows: 0,
-        timings,
-    };
+    let mut graph = select_points(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
+    let mut timings = graph.timings;
+    let (k, n_free) = (graph.k, graph.n_free);
     let width = pred_depth_m.width();
-    let pred = pred_depth_m.as_slice();
-    graph.depths_m = graph
-        .point_pixels
-        .iter()
-        .map(|&px| f64::from(pred[px as usize]))
-        .collect();
     let nothing_to_solve = n_free == 0 || n_free == graph.n_points();
     if graph.n_points() <= k || (nothing_to_solve && !always_link) {
         graph.timings = timings;
@@ -283,25 +318,13 @@ fn run(
     let n_free = graph.n_free;
     let n_anchor = graph.n_points() - n_free;
 
-    let status = if n_anchor == 0 {
-        GdcStatus::NoAnchors
-    } else if n_free == 0 {
-        GdcStatus::NoFreePoints
-    } else if !graph.has_edges() {
-        GdcStatus::TooFewPoints
-    } else {
-        GdcStatus::Corrected
-    };
+    let status = graph.status();
 
     let mut solution = Vec::new();
     let mut report = CgReport::default();
     if status == GdcStatus::Corrected {
         let t = Instant::now();
-        let lidar = lidar_m.as_slice();
-        let anchor_depths: Vec<f64> = graph.point_pixels[n_free..]
-            .iter()
-            .map(|&px| f64::from(lidar[px as usize]))
-            .collect();
+        let anchor_depths = graph.anchor_depths_m(lidar_m);
         let sys = NormalEquations::new(
             n_free,
             &graph.neighbors,
@@ -328,7 +351,7 @@ fn run(
         );
     }
 
-    let depth_m = assemble_output(
+    let depth_m = corrected_depth(
         pred_depth_m,
         lidar_m,
         subsample_mask,
@@ -346,7 +369,9 @@ fn run(
     })
 }
 
-fn assemble_output(
+/// The output map of a correction: the prediction (only the subsample mask's pixels, if one is
+/// given; 0 elsewhere) with the free pixels set to `solution` and every LiDAR pixel pasted.
+pub fn corrected_depth(
     pred_depth_m: &DepthMap,
     lidar_m: &DepthMap,
     subsample_mask: Option<&[bool]>,
