@@ -23,4 +23,9 @@ if "$bin" infer --model none --data "$work/kitti" --split "$split" --out "$work/
   echo "lite-smoke: infer ran in a torch-free build"; exit 1
 fi
 grep -q "built without libtorch" "$work/err.log" || { echo "lite-smoke: infer did not say why:"; cat "$work/err.log"; exit 1; }
+if "$bin" gdc --data "$work/kitti" --split "$split" --pred "$work/gt" --out "$work/y" --gdc-device cpu \
+  2> "$work/err.log"; then
+  echo "lite-smoke: gdc --gdc-device ran in a torch-free build"; exit 1
+fi
+grep -q "built without" "$work/err.log" || { echo "lite-smoke: gdc --gdc-device did not say why:"; cat "$work/err.log"; exit 1; }
 echo "lite-smoke: ok ($(grep -c . "$work/eval.log") lines of eval output)"

@@ -732,6 +732,28 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
         "velo x − camera z: median {median} m"
     );
 
+    // `--gdc-device cpu`: the libtorch GDC gives the Rust solver's correction (up to rounding
+    // carried through the early-stopped CG).
+    let out_tensor = tmp.path().join("gdc_tensor");
+    let mut tensor_args = args.to_vec();
+    tensor_args[8] = s(&out_tensor);
+    tensor_args.extend(["--gdc-device", "cpu"]);
+    let msg = ok(&tensor_args);
+    assert!(
+        msg.contains(&format!("{} frames corrected", frames.len())),
+        "{msg}"
+    );
+    let tensor = fd_kitti::depth_io::read_depth(&out_tensor.join("000000.npy")).unwrap();
+    let diffs: Vec<f32> = corrected
+        .as_slice()
+        .iter()
+        .zip(tensor.as_slice())
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    let max = diffs.iter().fold(0.0f32, |m, &d| m.max(d));
+    let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+    assert!(max <= 0.15 && mean <= 1e-3, "max {max} mean {mean}");
+
     // A second run skips every finished frame.
     let msg = ok(&args);
     assert!(

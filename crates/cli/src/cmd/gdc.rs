@@ -25,6 +25,56 @@ fn params(args: &GdcArgs) -> fd_gdc::GdcParams {
     }
 }
 
+/// Which solver corrects the frames.
+pub(crate) enum FrameSolver {
+    /// `fd_gdc::correct` (Rust, CPU).
+    Cpu,
+    /// `fd_infer::correct_on_device` (libtorch tensors).
+    #[cfg(feature = "nn")]
+    Device(tch::Device, fd_infer::KnnSearch),
+}
+
+impl FrameSolver {
+    fn from_args(args: &GdcArgs) -> Result<Self> {
+        let Some(spec) = &args.gdc_device else {
+            return Ok(Self::Cpu);
+        };
+        #[cfg(feature = "nn")]
+        {
+            let device = fd_nn::parse_device(spec)?;
+            Ok(Self::Device(
+                device,
+                fd_infer::KnnSearch::for_device(device),
+            ))
+        }
+        #[cfg(not(feature = "nn"))]
+        {
+            let _ = spec;
+            Err(anyhow::anyhow!(
+                "`gdc --gdc-device` runs GDC on libtorch, and this fusiondepth was built without \
+                 it (`--no-default-features`); build it with the default `nn` feature"
+            ))
+        }
+    }
+
+    fn correct(
+        &self,
+        pred_m: &fd_geom::DepthMap,
+        lidar: &fd_geom::DepthMap,
+        calib: &fd_gdc::GdcCalib,
+        params: &fd_gdc::GdcParams,
+    ) -> Result<fd_gdc::GdcOutput> {
+        match self {
+            Self::Cpu => Ok(fd_gdc::correct(pred_m, lidar, calib, params)?),
+            #[cfg(feature = "nn")]
+            Self::Device(device, search) => Ok(fd_infer::correct_on_device(
+                *device, pred_m, lidar, calib, params, None, search,
+            )?
+            .0),
+        }
+    }
+}
+
 /// True when `path` holds a readable depth map (a finished frame of an earlier run).
 fn finished(path: &Path) -> bool {
     path.is_file() && fd_kitti::depth_io::read_depth(path).is_ok()
@@ -53,6 +103,7 @@ pub fn run(args: GdcArgs) -> Result<()> {
     };
     let params = params(&args);
     let lidar_depth = args.lidar_depth.into();
+    let solver = FrameSolver::from_args(&args)?;
     let skipped = AtomicUsize::new(0);
     let corrected_frames = AtomicUsize::new(0);
     let uncorrected = AtomicUsize::new(0);
@@ -68,15 +119,18 @@ pub fn run(args: GdcArgs) -> Result<()> {
         let pred = fd_kitti::depth_io::read_depth(&pred_path)?;
         let pred_m = to_depth(pred, args.pred_kind, args.pred_scale)
             .with_context(|| format!("prediction {}", pred_path.display()))?;
-        let corrected = correct_frame(
+        let (lidar, gdc_calib) = lidar_for_prediction(
             &raw,
             frame,
-            &pred_m,
+            pred_m.size(),
             &args.lidar_folder,
             &sampler,
-            &params,
             lidar_depth,
         )?;
+        // The caller names the frame.
+        let corrected = solver
+            .correct(&pred_m, &lidar, &gdc_calib, &params)
+            .context("GDC")?;
         fd_kitti::depth_io::write_depth_npy(&out_npy, &corrected.depth_m)?;
         if args.png {
             fd_kitti::depth_io::write_depth_png(
@@ -198,21 +252,19 @@ fn to_depth(pred: fd_geom::DepthMap, kind: PredKind, scale: f32) -> Result<fd_ge
     Ok(fd_geom::DepthMap::from_vec(size, v)?)
 }
 
-/// GDC of one frame's prediction at its own resolution: the sparse LiDAR is projected with the
-/// frame camera's P scaled to the prediction size (as GDC lifts pixels with that P).
-pub(crate) fn correct_frame(
+/// The sparse LiDAR map and GDC camera of one frame for a prediction of `size`: the scan is
+/// projected with the frame camera's P scaled to that size (as GDC lifts pixels with that P).
+fn lidar_for_prediction(
     raw: &fd_kitti::KittiRaw,
     frame: &FrameRef,
-    pred_m: &fd_geom::DepthMap,
+    size: fd_geom::ImageSize,
     lidar_folder: &str,
     sampler: &Option<BeamSampler>,
-    params: &fd_gdc::GdcParams,
     lidar_depth: DepthKind,
-) -> Result<fd_gdc::GdcOutput> {
+) -> Result<(fd_geom::DepthMap, fd_gdc::GdcCalib)> {
     let calib = raw.calibration(frame.drive.date())?;
     let cam = calib.camera(frame.camera)?;
     let image_from_velo = calib.image_from_velo(frame.camera)?;
-    let size = pred_m.size();
     let sx = size.width as f64 / cam.size.width as f64;
     let sy = size.height as f64 / cam.size.height as f64;
     let mut cloud = read_lidar(raw, frame, lidar_folder)?;
@@ -233,7 +285,5 @@ pub(crate) fn correct_frame(
         p[(0, c)] = p[(0, c)] * sx + (0.5 * sx - 0.5) * w;
         p[(1, c)] = p[(1, c)] * sy + (0.5 * sy - 0.5) * w;
     }
-    let gdc_calib = fd_gdc::GdcCalib::from_matrix(&p)?;
-    // The caller names the frame.
-    fd_gdc::correct(pred_m, &lidar, &gdc_calib, params).context("GDC")
+    Ok((lidar, fd_gdc::GdcCalib::from_matrix(&p)?))
 }
