@@ -6,7 +6,9 @@
 #   3. runs the network parity tests on CUDA with TF32 off (tolerances: 4x the GPU's own
 #      float32-vs-float64 spread, fd_testutil::spread) and the device-selection tests;
 #   4. prints one table: stage-1 inference at 640x192 (batch 1 and 8) and a stage-1 training
-#      step at 640x192, batch 12 (the official setting); GDC on libtorch is listed as not built.
+#      step at 640x192, batch 12 (the official setting);
+#   5. runs the libtorch GDC tests on the device (against the CPU solver and the official
+#      Pseudo-LiDAR++ outputs) and times it against the CPU solver on 375x1242 frames.
 # Usage: bash scripts/gpu-check.sh [cuda:N]
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -37,7 +39,7 @@ export NVIDIA_TF32_OVERRIDE=0
 export FUSIONDEPTH_DEVICE="$device"
 
 echo "== build (release)"
-cargo build --release -p fd-nn -p fd-train --tests --benches --quiet
+cargo build --release -p fd-nn -p fd-train -p fd-infer --tests --benches --quiet
 
 echo "== network parity on $device (TF32 off)"
 log="$(mktemp)"
@@ -52,3 +54,9 @@ cargo test --release -p fd-nn --lib device --quiet >"$log" 2>&1 \
 
 echo "== timings on $device"
 cargo bench -p fd-train --bench device_table --quiet
+
+echo "== GDC on libtorch, $device"
+cargo test --release -p fd-infer --test gdc_tensor -- --test-threads=1 --nocapture >"$log" 2>&1 \
+  || { tail -n 40 "$log"; fail "GDC on libtorch failed on $device"; }
+grep -E '^(test |test result)|iterations' "$log" || true
+FD_BENCH_FRAMES=6 cargo bench -p fd-infer --bench gdc_device --quiet

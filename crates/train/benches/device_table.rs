@@ -151,10 +151,7 @@ fn main() {
             med / *b as f64
         );
     }
-    println!(
-        "| {:<40} | {:>10} | {:>10} | {:>12} |",
-        "GDC on libtorch", "n/a", "n/a", "not built"
-    );
+    println!("(GDC on libtorch: `cargo bench -p fd-infer --bench gdc_device`)");
 }
 
 /// `WxH` → `(W, H)`.
