@@ -6,23 +6,8 @@
 #[path = "../benches/common/mod.rs"]
 mod common;
 
+use common::held_out_scores as scores;
 use fd_gdc::GdcParams;
-use fd_geom::DepthMap;
-
-/// AbsRel and RMSE (m) of `depth_m` against the held-out points within (1e-3, 80) m, over the
-/// pixels GDC may change (`band`), and the number of points.
-fn scores(depth_m: &DepthMap, truth: &DepthMap, band: &[bool]) -> (f64, f64, usize) {
-    let (mut abs_rel, mut sq, mut n) = (0.0, 0.0, 0usize);
-    for ((&d, &t), &in_band) in depth_m.as_slice().iter().zip(truth.as_slice()).zip(band) {
-        if in_band && t > 1e-3 && t < 80.0 {
-            let (d, t) = (f64::from(d), f64::from(t));
-            abs_rel += (d - t).abs() / t;
-            sq += (d - t).powi(2);
-            n += 1;
-        }
-    }
-    (abs_rel / n as f64, (sq / n as f64).sqrt(), n)
-}
 
 #[test]
 fn gdc_improves_held_out_accuracy_and_the_fast_solver_is_as_accurate() {

@@ -63,7 +63,7 @@ pub struct KnnSearch {
 impl Default for KnnSearch {
     fn default() -> Self {
         Self {
-            windows: vec![[3, 10], [8, 28], [24, 80]],
+            windows: vec![[6, 8], [12, 20], [24, 40]],
             pairs_per_chunk: 1 << 21,
         }
     }
@@ -343,7 +343,7 @@ fn lift_and_link(
     // The CPU lift's operation order, so that both searches see the same positions.
     let x = (col.to_kind(Kind::Double) - calib.c_u) * &depth / calib.f_u + calib.b_x;
     let y = (row.to_kind(Kind::Double) - calib.c_v) * &depth / calib.f_v + calib.b_y;
-    let positions = Tensor::f_stack(&[&x, &y, &depth], 1)?;
+    let positions = [x, y, depth.shallow_clone()];
     let (neighbors, full_search) = knn(
         &positions,
         &graph.point_pixels,
@@ -358,14 +358,14 @@ fn lift_and_link(
 /// The exact k nearest neighbours (self excluded, nearest first) of every point: `[N, k]` int64,
 /// and the number of queries that needed the full search.
 fn knn(
-    positions: &Tensor,
+    positions: &[Tensor; 3],
     point_pixels: &[u32],
     width: usize,
     calib: &GdcCalib,
     k: usize,
     search: &KnnSearch,
 ) -> Result<(Tensor, usize), tch::TchError> {
-    let device = positions.device();
+    let device = positions[0].device();
     let i64_on = (Kind::Int64, device);
     let n = point_pixels.len() as i64;
     let row_of = |p: &u32| (*p as usize / width) as i64;
@@ -418,7 +418,8 @@ fn knn(
             // the edge of the points' rows or of the image bounds nothing.
             let kth = d2.select(2, k as i64 - 1).view([-1]);
             let r = kth.sqrt() * (1.0 + 1e-9);
-            let qpos = positions.f_index_select(0, &q)?;
+            let at = |axis: &Tensor| axis.f_index_select(0, &q);
+            let (qx, qy, depth) = (at(&positions[0])?, at(&positions[1])?, at(&positions[2])?);
             let (row, col) = (rows.f_index_select(0, &q)?, cols.f_index_select(0, &q)?);
             let bound = |v: Tensor, open: Tensor, beyond: f64| {
                 v.to_kind(Kind::Double).masked_fill(&open, beyond)
@@ -431,21 +432,10 @@ fn knn(
             let r1 = bound(&row + half_r, (&row + half_r).ge(last_row), f64::INFINITY);
             let c0 = bound(&col - half_c, (&col - half_c).le(0), f64::NEG_INFINITY);
             let c1 = bound(&col + half_c, (&col + half_c).ge(w - 1), f64::INFINITY);
-            let depth = qpos.select(1, 2);
-            let (rows_ok, lo_r, hi_r) = tangent_span(
-                &(qpos.select(1, 1) - calib.b_y),
-                &depth,
-                &r,
-                calib.f_v,
-                calib.c_v,
-            );
-            let (cols_ok, lo_c, hi_c) = tangent_span(
-                &(qpos.select(1, 0) - calib.b_x),
-                &depth,
-                &r,
-                calib.f_u,
-                calib.c_u,
-            );
+            let (rows_ok, lo_r, hi_r) =
+                tangent_span(&(qy - calib.b_y), &depth, &r, calib.f_v, calib.c_v);
+            let (cols_ok, lo_c, hi_c) =
+                tangent_span(&(qx - calib.b_x), &depth, &r, calib.f_u, calib.c_u);
             let inside = rows_ok
                 .logical_and(&cols_ok)
                 .logical_and(&kth.isfinite())
@@ -491,24 +481,20 @@ fn knn(
 /// smallest squared distances `[T, Q, k]` (ascending; +∞ where fewer than k candidates) and
 /// their point indices.
 fn nearest(
-    positions: &Tensor,
+    positions: &[Tensor; 3],
     q: &Tensor,
     c: &Tensor,
     k: usize,
 ) -> Result<(Tensor, Tensor), tch::TchError> {
     let (t, q_len, c_len) = (q.size()[0], q.size()[1], c.size()[1]);
-    let qpos = positions
-        .f_index_select(0, &q.clamp_min(0).view([-1]))?
-        .view([t, q_len, 1, 3]);
-    let cpos = positions
-        .f_index_select(0, &c.clamp_min(0).view([-1]))?
-        .view([t, 1, c_len, 3]);
-    // (dx² + dy²) + dz², as the CPU search sums them.
-    let axis = |a: i64| {
-        let d = qpos.select(3, a) - cpos.select(3, a);
-        &d * &d
+    let (q_at, c_at) = (q.clamp_min(0).view([-1]), c.clamp_min(0).view([-1]));
+    let squared = |axis: &Tensor| -> Result<Tensor, tch::TchError> {
+        let d = axis.f_index_select(0, &q_at)?.view([t, q_len, 1])
+            - axis.f_index_select(0, &c_at)?.view([t, 1, c_len]);
+        Ok(&d * &d)
     };
-    let d2 = axis(0) + axis(1) + axis(2);
+    // (dx² + dy²) + dz², as the CPU search sums them.
+    let d2 = squared(&positions[0])? + squared(&positions[1])? + squared(&positions[2])?;
     let c_b = c.view([t, 1, c_len]);
     let unusable = c_b.lt(0).logical_or(&c_b.eq_tensor(&q.view([t, q_len, 1])));
     let d2 = d2.f_masked_fill(&unusable, f64::INFINITY)?;

@@ -1,6 +1,9 @@
 //! GDC on libtorch tensors (CPU libtorch here; `FUSIONDEPTH_DEVICE=cuda` runs the same checks on
 //! a GPU) against the CPU solver and the official Pseudo-LiDAR++ outputs of the GDC fixtures.
 
+#[path = "../../gdc/benches/common/mod.rs"]
+mod common;
+
 use fd_gdc::{build_graph, correct, correct_subsampled, GdcCalib, GdcOutput, GdcParams, GdcStatus};
 use fd_geom::{DepthMap, ImageSize};
 use fd_infer::{correct_on_device, neighbors_on_device, DeviceGdcError, KnnSearch};
@@ -256,4 +259,52 @@ fn nothing_to_solve_and_bad_input_are_reported() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("subsample"), "{err}");
+}
+
+/// Issue 11's accuracy rule for a new solver: on 8 frames of a synthetic drive at 375×1242 with
+/// 60 of 64 beams held out, AbsRel and RMSE against the held-out points within 0.5 % of the
+/// reference solver's.
+#[test]
+fn held_out_accuracy_equals_the_reference_solver() {
+    let params = GdcParams::fusiondepth_beams();
+    let reference_params = GdcParams {
+        solver: fd_gdc::GdcSolver::Reference,
+        ..params.clone()
+    };
+    let (mut ours, mut theirs) = ([0.0f64; 2], [0.0f64; 2]);
+    for index in 0..8 {
+        let f = common::drive_frame(index);
+        let truth = f.held_out.as_ref().expect("held-out beams");
+        let reference = correct(&f.pred, &f.lidar, &f.calib, &reference_params).expect("cpu");
+        let (out, _) = correct_on_device(
+            device(),
+            &f.pred,
+            &f.lidar,
+            &f.calib,
+            &params,
+            None,
+            &KnnSearch::default(),
+        )
+        .expect("device gdc");
+        let band = &reference.masks.free;
+        let (a, b) = (
+            common::held_out_scores(&out.depth_m, truth, band),
+            common::held_out_scores(&reference.depth_m, truth, band),
+        );
+        eprintln!(
+            "[{}] AbsRel / RMSE device {:.5} / {:.4} m ({} iters), reference {:.5} / {:.4} m ({} iters)",
+            f.label, a.0, a.1, out.cg.iterations, b.0, b.1, reference.cg.iterations
+        );
+        ours = [ours[0] + a.0, ours[1] + a.1];
+        theirs = [theirs[0] + b.0, theirs[1] + b.1];
+    }
+    for m in 0..2 {
+        let rel = (ours[m] - theirs[m]).abs() / theirs[m];
+        assert!(
+            rel <= 5e-3,
+            "metric {m}: device {} vs reference {}",
+            ours[m] / 8.0,
+            theirs[m] / 8.0
+        );
+    }
 }
