@@ -652,6 +652,10 @@ pub struct PredictArgs {
     /// Correct the depth with the frame's LiDAR by GDC (slower, more accurate near the beams).
     #[arg(long)]
     pub gdc: bool,
+    /// Run that GDC on libtorch tensors on this device (`cpu`, `cuda`, `cuda:N`) instead of the
+    /// Rust solver: the same correction, for GPUs.
+    #[arg(long, requires = "gdc")]
+    pub gdc_device: Option<String>,
     /// Scale the network depth by median(LiDAR)/median(prediction) instead of the checkpoint's
     /// metres per unit (for cameras unlike the training camera).
     #[arg(long)]

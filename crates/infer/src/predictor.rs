@@ -77,6 +77,9 @@ pub struct PredictorOptions {
     pub scale: DepthScale,
     /// GDC post-processing with these parameters.
     pub gdc: Option<GdcParams>,
+    /// Run that GDC on libtorch tensors on this device ([`crate::correct_on_device`]) instead
+    /// of the Rust solver on the CPU (`None`).
+    pub gdc_device: Option<Device>,
     /// Depth kind / pixel convention of the native LiDAR map GDC and LiDAR scaling use.
     pub gdc_lidar: ProjectionOptions,
     /// Use the RefineNet of a stage-2 checkpoint (the refined depth).
@@ -96,6 +99,7 @@ impl Default for PredictorOptions {
             pdr_window: None,
             scale: DepthScale::default(),
             gdc: None,
+            gdc_device: None,
             gdc_lidar: GDC_LIDAR_PROJECTION,
             refine: true,
             refine_intrinsics: RefineIntrinsics::default(),
@@ -405,8 +409,30 @@ impl Predictor {
                     cause,
                 };
                 let calib = GdcCalib::from_matrix(&p.calib.p_rect).map_err(gdc_err)?;
-                let out = fd_gdc::correct(&depth_m, &p.lidar_native_m, &calib, params)
-                    .map_err(gdc_err)?;
+                let out = match self.opts.gdc_device {
+                    None => fd_gdc::correct(&depth_m, &p.lidar_native_m, &calib, params)
+                        .map_err(gdc_err)?,
+                    Some(device) => {
+                        let search = crate::KnnSearch::for_device(device);
+                        crate::correct_on_device(
+                            device,
+                            &depth_m,
+                            &p.lidar_native_m,
+                            &calib,
+                            params,
+                            None,
+                            &search,
+                        )
+                        .map_err(|e| match e {
+                            crate::DeviceGdcError::Gdc(cause) => gdc_err(cause),
+                            other => InferError::Frame {
+                                frame: p.name.clone(),
+                                reason: other.to_string(),
+                            },
+                        })?
+                        .0
+                    }
+                };
                 timings.gdc = t.elapsed();
                 let summary = GdcSummary {
                     status: out.status,

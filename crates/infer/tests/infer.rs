@@ -489,6 +489,29 @@ fn gdc_pastes_the_lidar_and_lidar_scaling_matches_medians() {
     }
     assert!(lidar_px > 20 && gdc.anchors <= lidar_px);
 
+    // The same correction on libtorch tensors (CPU here): the Rust solver's, up to rounding
+    // carried through the early-stopped CG.
+    let on_tensors = f.predictor(PredictorOptions {
+        beams: BeamMode::Checkpoint,
+        gdc: Some(GdcParams::fusiondepth_beams()),
+        gdc_device: Some(tch::Device::Cpu),
+        ..PredictorOptions::default()
+    });
+    let t = on_tensors.predict(load_raw_frame(5)).unwrap();
+    let t_gdc = t.gdc.expect("GDC ran");
+    assert_eq!((t_gdc.status, t_gdc.free), (gdc.status, gdc.free));
+    assert!(t_gdc.iterations.abs_diff(gdc.iterations) <= 1);
+    let diffs: Vec<f32> = t
+        .depth_m
+        .as_slice()
+        .iter()
+        .zip(p.depth_m.as_slice())
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    let max = diffs.iter().fold(0.0f32, |m, &d| m.max(d));
+    let mean = diffs.iter().sum::<f32>() / gdc.free.max(1) as f32;
+    assert!(max <= 0.15 && mean <= 5e-3, "max {max} mean over free {mean}");
+
     let scaled = f.predictor(PredictorOptions {
         beams: BeamMode::Checkpoint,
         scale: DepthScale::LidarMedian,

@@ -57,6 +57,11 @@ fn predictor_with(args: &PredictArgs, beams: BeamMode, gdc: GdcParams) -> Result
             DepthScale::Checkpoint
         },
         gdc: args.gdc.then_some(gdc),
+        gdc_device: args
+            .gdc_device
+            .as_deref()
+            .map(fd_nn::parse_device)
+            .transpose()?,
         refine: !args.no_refine,
         check_image_size: !args.no_size_check,
         ..PredictorOptions::default()
