@@ -39,7 +39,7 @@ export NVIDIA_TF32_OVERRIDE=0
 export FUSIONDEPTH_DEVICE="$device"
 
 echo "== build (release)"
-cargo build --release -p fd-nn -p fd-train -p fd-infer --tests --benches --quiet
+cargo build --release -p fd-nn -p fd-train -p fd-gdc-torch --tests --benches --quiet
 
 echo "== network parity on $device (TF32 off)"
 log="$(mktemp)"
@@ -56,7 +56,7 @@ echo "== timings on $device"
 cargo bench -p fd-train --bench device_table --quiet
 
 echo "== GDC on libtorch, $device"
-cargo test --release -p fd-infer --test gdc_tensor -- --test-threads=1 --nocapture >"$log" 2>&1 \
+cargo test --release -p fd-gdc-torch --test against_cpu -- --test-threads=1 --nocapture >"$log" 2>&1 \
   || { tail -n 40 "$log"; fail "GDC on libtorch failed on $device"; }
 grep -E '^(test |test result)|iterations' "$log" || true
-FD_BENCH_FRAMES=6 cargo bench -p fd-infer --bench gdc_device --quiet
+FD_BENCH_FRAMES=6 cargo bench -p fd-gdc-torch --bench gdc_device --quiet

@@ -596,8 +596,8 @@ pub struct GdcArgs {
     /// How CG runs: `fast` (default) or `reference` (the plain loop; the same bits, slower).
     #[arg(long, value_enum, default_value_t = GdcSolverArg::Fast)]
     pub solver: GdcSolverArg,
-    /// Run GDC on libtorch tensors on this device (`cpu`, `cuda`, `cuda:N`; with `--pred`)
-    /// instead of the Rust solver: the same correction, for GPUs.
+    /// Run GDC on libtorch tensors on this device (`cpu`, `cuda`, `cuda:N`) instead of the Rust
+    /// solver: the same correction, for GPUs.
     #[arg(long)]
     pub gdc_device: Option<String>,
     /// Depth written into the LiDAR map given to GDC: camera z (geometrically right) or

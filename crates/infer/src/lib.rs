@@ -11,8 +11,6 @@
 //! - [`run_stream`]: a sequence of frames with the model loaded once; reading/preprocessing of
 //!   frame i+1 overlaps the network on frame i; per-frame errors are reported, not fatal.
 //! - [`export_detection`]: pseudo-LiDAR export over a KITTI object layout for 3-D detectors.
-//! - [`correct_on_device`]: GDC on libtorch tensors (CPU or CUDA), the same correction as
-//!   [`fd_gdc::correct`].
 //! - [`completion`]: KITTI depth-completion frames (sparse `velodyne_raw` map + K in,
 //!   [`Predictor::predict_sparse`]) and benchmark submission PNGs ([`CompletionSink`]).
 #![warn(missing_docs)]
@@ -22,7 +20,6 @@ pub mod completion;
 pub mod detection;
 mod error;
 pub mod evaluate;
-pub mod gdc_tensor;
 pub mod output;
 pub mod predictor;
 pub mod preprocess;
@@ -37,9 +34,6 @@ pub use completion::CompletionSink;
 pub use detection::{export_detection, DetectionExport};
 pub use error::InferError;
 pub use evaluate::evaluate_completion;
-pub use gdc_tensor::{
-    correct_on_device, neighbors_on_device, DeviceGdcError, DeviceGdcStats, KnnSearch,
-};
 pub use output::{CloudOptions, FrameWriter, OutputOptions, WrittenFiles};
 pub use predictor::{
     BeamMode, DepthScale, GdcSummary, Prediction, Predictor, PredictorOptions, RefineIntrinsics,

@@ -77,7 +77,7 @@ pub struct PredictorOptions {
     pub scale: DepthScale,
     /// GDC post-processing with these parameters.
     pub gdc: Option<GdcParams>,
-    /// Run that GDC on libtorch tensors on this device ([`crate::correct_on_device`]) instead
+    /// Run that GDC on libtorch tensors on this device ([`fd_gdc_torch::correct_on_device`]) instead
     /// of the Rust solver on the CPU (`None`).
     pub gdc_device: Option<Device>,
     /// Depth kind / pixel convention of the native LiDAR map GDC and LiDAR scaling use.
@@ -413,8 +413,8 @@ impl Predictor {
                     None => fd_gdc::correct(&depth_m, &p.lidar_native_m, &calib, params)
                         .map_err(gdc_err)?,
                     Some(device) => {
-                        let search = crate::KnnSearch::for_device(device);
-                        crate::correct_on_device(
+                        let search = fd_gdc_torch::KnnSearch::for_device(device);
+                        fd_gdc_torch::correct_on_device(
                             device,
                             &depth_m,
                             &p.lidar_native_m,
@@ -424,7 +424,7 @@ impl Predictor {
                             &search,
                         )
                         .map_err(|e| match e {
-                            crate::DeviceGdcError::Gdc(cause) => gdc_err(cause),
+                            fd_gdc_torch::DeviceGdcError::Gdc(cause) => gdc_err(cause),
                             other => InferError::Frame {
                                 frame: p.name.clone(),
                                 reason: other.to_string(),

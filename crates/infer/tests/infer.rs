@@ -510,7 +510,10 @@ fn gdc_pastes_the_lidar_and_lidar_scaling_matches_medians() {
         .collect();
     let max = diffs.iter().fold(0.0f32, |m, &d| m.max(d));
     let mean = diffs.iter().sum::<f32>() / gdc.free.max(1) as f32;
-    assert!(max <= 0.15 && mean <= 5e-3, "max {max} mean over free {mean}");
+    assert!(
+        max <= 0.15 && mean <= 5e-3,
+        "max {max} mean over free {mean}"
+    );
 
     let scaled = f.predictor(PredictorOptions {
         beams: BeamMode::Checkpoint,

@@ -151,7 +151,7 @@ fn main() {
             med / *b as f64
         );
     }
-    println!("(GDC on libtorch: `cargo bench -p fd-infer --bench gdc_device`)");
+    println!("(GDC on libtorch: `cargo bench -p fd-gdc-torch --bench gdc_device`)");
 }
 
 /// `WxH` → `(W, H)`.

@@ -226,6 +226,22 @@ fn scenario(s1_steps: u64, s2_steps: u64) -> Figures {
         let t = teacher_frame(&stage1, &raw, f, &data, &sampler, &teacher_cfg).unwrap();
         let cached = read_teacher(&cache, f).unwrap();
         assert_eq!(cached.as_slice(), t.enhanced_m.as_slice(), "{f:?}");
+        if f == &train_frames[0] {
+            // The same teacher with GDC on libtorch tensors (CPU here).
+            let on_tensors = TeacherConfig {
+                gdc_device: Some(Device::Cpu),
+                ..teacher_cfg.clone()
+            };
+            let d = teacher_frame(&stage1, &raw, f, &data, &sampler, &on_tensors).unwrap();
+            assert_eq!(d.status, t.status);
+            let diffs: Vec<f32> = (d.enhanced_m.as_slice().iter())
+                .zip(t.enhanced_m.as_slice())
+                .map(|(a, b)| (a - b).abs())
+                .collect();
+            let max = diffs.iter().fold(0.0f32, |m, &v| m.max(v));
+            let mean = diffs.iter().sum::<f32>() / diffs.len() as f32;
+            assert!(max <= 0.15 && mean <= 1e-3, "{f:?}: max {max} mean {mean}");
+        }
         let gt = read_gt(&raw, f, GtSource::SynthNpy, t.enhanced_m.size()).unwrap();
         let (a, b): (&mut Mean, &mut Mean) = if f.camera == Camera::Right {
             (&mut s1_right, &mut gdc_right)

@@ -29,9 +29,9 @@ fn params(args: &GdcArgs) -> fd_gdc::GdcParams {
 pub(crate) enum FrameSolver {
     /// `fd_gdc::correct` (Rust, CPU).
     Cpu,
-    /// `fd_infer::correct_on_device` (libtorch tensors).
+    /// `fd_gdc_torch::correct_on_device` (libtorch tensors).
     #[cfg(feature = "nn")]
-    Device(tch::Device, fd_infer::KnnSearch),
+    Device(tch::Device, fd_gdc_torch::KnnSearch),
 }
 
 impl FrameSolver {
@@ -44,7 +44,7 @@ impl FrameSolver {
             let device = fd_nn::parse_device(spec)?;
             Ok(Self::Device(
                 device,
-                fd_infer::KnnSearch::for_device(device),
+                fd_gdc_torch::KnnSearch::for_device(device),
             ))
         }
         #[cfg(not(feature = "nn"))]
@@ -67,7 +67,7 @@ impl FrameSolver {
         match self {
             Self::Cpu => Ok(fd_gdc::correct(pred_m, lidar, calib, params)?),
             #[cfg(feature = "nn")]
-            Self::Device(device, search) => Ok(fd_infer::correct_on_device(
+            Self::Device(device, search) => Ok(fd_gdc_torch::correct_on_device(
                 *device, pred_m, lidar, calib, params, None, search,
             )?
             .0),
@@ -186,6 +186,11 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
         gdc: params(args),
         lidar_depth: args.lidar_depth.into(),
         overwrite: args.overwrite,
+        gdc_device: args
+            .gdc_device
+            .as_deref()
+            .map(fd_nn::parse_device)
+            .transpose()?,
         ..Default::default()
     };
     let total = fd_kitti::split::read_split(&args.split.split)?

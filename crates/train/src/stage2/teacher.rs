@@ -88,6 +88,9 @@ pub struct TeacherConfig {
     pub lidar_depth: DepthKind,
     /// Recompute frames that are already cached.
     pub overwrite: bool,
+    /// Run GDC on libtorch tensors on this device (`fd_gdc_torch`) instead of the Rust solver
+    /// on the CPU (`None`).
+    pub gdc_device: Option<tch::Device>,
 }
 
 impl Default for TeacherConfig {
@@ -97,6 +100,7 @@ impl Default for TeacherConfig {
             median_scale: true,
             lidar_depth: DepthKind::CameraZ,
             overwrite: false,
+            gdc_device: None,
         }
     }
 }
@@ -171,8 +175,24 @@ pub fn teacher_frame(
     let cam = calib.camera(frame.camera)?;
     let gdc_calib = GdcCalib::from_matrix(&cam.p_rect).map_err(|e| frame_err(frame, e))?;
     let t1 = Instant::now();
-    let out = correct(&prediction_m, &lidar_m, &gdc_calib, &cfg.gdc)
-        .map_err(|e| frame_err(frame, format!("GDC: {e}")))?;
+    let out = match cfg.gdc_device {
+        None => correct(&prediction_m, &lidar_m, &gdc_calib, &cfg.gdc)
+            .map_err(|e| frame_err(frame, format!("GDC: {e}")))?,
+        Some(device) => {
+            let search = fd_gdc_torch::KnnSearch::for_device(device);
+            fd_gdc_torch::correct_on_device(
+                device,
+                &prediction_m,
+                &lidar_m,
+                &gdc_calib,
+                &cfg.gdc,
+                None,
+                &search,
+            )
+            .map_err(|e| frame_err(frame, format!("GDC: {e}")))?
+            .0
+        }
+    };
     let gdc_s = t1.elapsed().as_secs_f64();
     Ok(TeacherFrame {
         anchors: out.masks.anchor_count(),

@@ -5,8 +5,8 @@
 mod common;
 
 use fd_gdc::{build_graph, correct, correct_subsampled, GdcCalib, GdcOutput, GdcParams, GdcStatus};
+use fd_gdc_torch::{correct_on_device, neighbors_on_device, DeviceGdcError, KnnSearch};
 use fd_geom::{DepthMap, ImageSize};
-use fd_infer::{correct_on_device, neighbors_on_device, DeviceGdcError, KnnSearch};
 use fd_testutil::{fixture_dir, read_npy};
 use std::path::Path;
 use tch::Device;

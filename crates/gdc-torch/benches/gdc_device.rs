@@ -1,8 +1,8 @@
-//! GDC on libtorch tensors ([`fd_infer::correct_on_device`]) against the CPU solver
+//! GDC on libtorch tensors ([`fd_gdc_torch::correct_on_device`]) against the CPU solver
 //! ([`fd_gdc::correct`]) on the realistic 375×1242 frames of a synthetic drive (≈ 70 600 free
 //! pixels and ≈ 820 anchors, FusionDepth teacher settings), interleaved frame by frame.
 //!
-//! `cargo bench -p fd-infer --bench gdc_device`; device from `FUSIONDEPTH_DEVICE` (default
+//! `cargo bench -p fd-gdc-torch --bench gdc_device`; device from `FUSIONDEPTH_DEVICE` (default
 //! cpu), frames from `FD_BENCH_FRAMES` (default 4). Prints per frame and as medians: the wall
 //! time of each, the device's stage split (masks, neighbours, weights, assembly, CG), the
 //! queries that took the full neighbour search, how far the two outputs are apart over the
@@ -13,7 +13,7 @@
 mod common;
 
 use fd_gdc::{correct, GdcParams, GdcTimings};
-use fd_infer::{correct_on_device, KnnSearch};
+use fd_gdc_torch::{correct_on_device, KnnSearch};
 use std::time::{Duration, Instant};
 
 fn load_average() -> String {

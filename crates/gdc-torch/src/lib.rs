@@ -17,6 +17,8 @@
 //! up to rounding carried through an early-stopped CG (the tests hold it to the fixture
 //! tolerances of Pseudo-LiDAR++ itself).
 
+#![warn(missing_docs)]
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::time::{Duration, Instant};
 
