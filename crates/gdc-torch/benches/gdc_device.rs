@@ -12,20 +12,10 @@
 #[path = "../../gdc/benches/common/mod.rs"]
 mod common;
 
+use common::{corrected_difference, load_average, median};
 use fd_gdc::{correct, GdcParams, GdcTimings};
 use fd_gdc_torch::{correct_on_device, KnnSearch};
 use std::time::{Duration, Instant};
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
@@ -80,16 +70,7 @@ fn main() {
             let cpu = correct(&f.pred, &f.lidar, &f.calib, &params).expect("cpu gdc");
             (cpu, dev, ms(t.elapsed()), t_dev)
         };
-        let free = cpu.masks.free_pixels();
-        let diffs: Vec<f64> = free
-            .iter()
-            .map(|&px| {
-                let px = px as usize;
-                f64::from((cpu.depth_m.as_slice()[px] - dev.depth_m.as_slice()[px]).abs())
-            })
-            .collect();
-        let max = diffs.iter().fold(0.0f64, |m, &d| m.max(d));
-        let mean = diffs.iter().sum::<f64>() / diffs.len().max(1) as f64;
+        let (max, mean) = corrected_difference(&cpu, &dev);
         let s = dev.timings;
         println!(
             "frame {i}: N_free {} N_anchor {} | CPU {t_cpu:.1} ms ({} iters) | {device:?} {t_dev:.1} \

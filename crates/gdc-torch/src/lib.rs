@@ -111,12 +111,11 @@ pub fn correct_on_device(
         .into());
     }
     let start = Instant::now();
-    let graph = fd_gdc::select_points(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
+    let mut graph = fd_gdc::select_points(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
     let mut timings = graph.timings;
     let status = graph.status();
     let mut solution = Vec::new();
     let mut report = CgReport::default();
-    let mut degenerate_rows = 0;
     let mut stats = DeviceGdcStats::default();
     if status == GdcStatus::Corrected {
         let solved = guarded(device, || {
@@ -146,29 +145,19 @@ pub fn correct_on_device(
         })?;
         solution = solved.solution;
         report = solved.report;
-        degenerate_rows = solved.degenerate_rows;
+        graph.degenerate_rows = solved.degenerate_rows;
         stats = solved.stats;
     }
-    let n_free = graph.n_free;
-    let depth_m = fd_gdc::corrected_depth(
+    graph.timings = timings;
+    let out = graph.into_output(
         pred_depth_m,
         lidar_m,
         subsample_mask,
-        &graph.point_pixels[..n_free],
         &solution,
+        report,
+        start,
     );
-    timings.total = start.elapsed();
-    Ok((
-        GdcOutput {
-            depth_m,
-            masks: graph.masks,
-            status,
-            cg: report,
-            degenerate_rows,
-            timings,
-        },
-        stats,
-    ))
+    Ok((out, stats))
 }
 
 /// Stages 1–2 on `device`: the points of [`fd_gdc::select_points`] with their `N × k`
@@ -638,21 +627,12 @@ fn cg(
     let x_ext = rhs.f_new_zeros([n + 1], (Kind::Double, rhs.device()))?;
     x_ext.narrow(0, 0, n_free).f_copy_(x0)?;
     let p_ext = x_ext.f_zeros_like()?;
-    let rhs_norm = host(&dot(rhs, rhs))?[0].sqrt();
-    let mut report = CgReport {
-        rhs_norm,
-        tolerance_abs: if rhs_norm == 0.0 {
-            recon_tol
-        } else {
-            recon_tol * rhs_norm
-        },
-        ..CgReport::default()
-    };
+    let mut report = CgReport::for_rhs(host(&dot(rhs, rhs))?[0].sqrt(), recon_tol);
     let x_free = |x_ext: &Tensor| x_ext.narrow(0, 0, n_free);
     let mut r = rhs - op.apply(&x_ext)?;
     let mut rr = host(&dot(&r, &r))?[0];
     report.residual_norm = rr.sqrt();
-    if report.residual_norm <= recon_tol || report.residual_norm < report.tolerance_abs {
+    if report.start_is_converged(recon_tol) {
         report.converged = true;
         return Ok((x_free(&x_ext), report));
     }

@@ -219,45 +219,27 @@ fn nothing_to_solve_and_bad_input_are_reported() {
     };
     let f = frame(&dir, "192x640");
     let params = GdcParams::fusiondepth_beams();
-    let no_lidar = DepthMap::zeros(f.pred.size());
-    let (out, _) = correct_on_device(
-        device(),
-        &f.pred,
-        &no_lidar,
-        &f.calib,
-        &params,
-        None,
-        &KnnSearch::default(),
-    )
-    .expect("no anchors is not an error");
+    let run = |lidar: &DepthMap, mask: Option<&[bool]>| {
+        correct_on_device(
+            device(),
+            &f.pred,
+            lidar,
+            &f.calib,
+            &params,
+            mask,
+            &KnnSearch::default(),
+        )
+    };
+    let (out, _) = run(&DepthMap::zeros(f.pred.size()), None).expect("no anchors is not an error");
     assert_eq!(out.status, GdcStatus::NoAnchors);
     assert_eq!(out.depth_m.as_slice(), f.pred.as_slice());
 
-    let small = DepthMap::zeros(ImageSize::new(10, 10));
-    let err = correct_on_device(
-        device(),
-        &f.pred,
-        &small,
-        &f.calib,
-        &params,
-        None,
-        &KnnSearch::default(),
-    )
-    .unwrap_err();
+    let err = run(&DepthMap::zeros(ImageSize::new(10, 10)), None).unwrap_err();
     assert!(matches!(err, DeviceGdcError::Gdc(_)), "{err}");
     assert!(err.to_string().contains("LiDAR"), "{err}");
 
     let mask = vec![true; f.pred.size().area()];
-    let err = correct_on_device(
-        device(),
-        &f.pred,
-        &f.lidar,
-        &f.calib,
-        &params,
-        Some(&mask),
-        &KnnSearch::default(),
-    )
-    .unwrap_err();
+    let err = run(&f.lidar, Some(&mask)).unwrap_err();
     assert!(err.to_string().contains("subsample"), "{err}");
 }
 

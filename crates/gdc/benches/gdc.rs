@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{frame, BenchFrame};
+use common::{frame, load_average, median, BenchFrame};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use fd_gdc::{
     correct, correct_batch, correct_stream, BatchOptions, GdcFrame, GdcInput, GdcParams, GdcSolver,
@@ -20,11 +20,6 @@ use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 const RESOLUTIONS: [(usize, usize); 3] = [(192, 640), (352, 1216), (375, 1242)];
-
-fn median(mut v: Vec<Duration>) -> Duration {
-    v.sort();
-    v[v.len() / 2]
-}
 
 /// CPU time this thread has run, from `/proc/thread-self/schedstat` (Linux); lets us report
 /// uncontended costs on a shared machine where wall-clock times are inflated by other load.
@@ -91,32 +86,16 @@ fn print_stages(f: &BenchFrame, params: &GdcParams, threads: usize) {
 /// How far the fast solver's output is from the reference solver's on this frame.
 fn print_solver_difference(f: &BenchFrame, params: &GdcParams) {
     let (fast, reference) = common::with_both_solvers(f, params);
-    let free = fast.masks.free_pixels();
-    let diffs: Vec<f64> = free
-        .iter()
-        .map(|&px| {
-            let px = px as usize;
-            f64::from((fast.depth_m.as_slice()[px] - reference.depth_m.as_slice()[px]).abs())
-        })
-        .collect();
-    let max = diffs.iter().fold(0.0f64, |m, &d| m.max(d));
-    let mean = diffs.iter().sum::<f64>() / diffs.len().max(1) as f64;
+    let (max, mean) = common::corrected_difference(&fast, &reference);
     eprintln!(
         "[gdc {} fast vs reference solver] CG iters {} vs {} | over {} corrected pixels: max |Δ| {:.2e} m, mean |Δ| {:.2e} m",
         f.label,
         fast.cg.iterations,
         reference.cg.iterations,
-        diffs.len(),
+        fast.masks.free_count(),
         max,
         mean
     );
-}
-
-/// The load averages of the machine (1, 5, 15 min, from `/proc/loadavg`), to state with timings.
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
 }
 
 /// Batch mode as a data-set run does it: `frames` copies of the frame through

@@ -13,6 +13,8 @@
 
 mod common;
 
+use common::{load_average, median};
+
 use common::{drive_frame, BenchFrame};
 use fd_gdc::{correct, GdcParams, GdcSolver};
 use serde_json::{json, Value};
@@ -25,17 +27,6 @@ use std::time::Instant;
 const FRAMES: usize = 8;
 /// Passes over the frames per thread count; medians are taken over all of them.
 const PASSES: usize = 2;
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 /// Writes a little-endian float32 `.npy` of `height × width`.
 fn write_npy(path: &Path, height: usize, width: usize, values: impl Iterator<Item = f32>) {

@@ -54,6 +54,26 @@ pub struct CgReport {
 }
 
 impl CgReport {
+    /// The report before the first residual: ‖Aᵀb‖ and SciPy's legacy absolute tolerance,
+    /// `recon_tol`·‖Aᵀb‖ (`recon_tol` itself when Aᵀb = 0).
+    pub fn for_rhs(rhs_norm: f64, recon_tol: f64) -> Self {
+        Self {
+            rhs_norm,
+            tolerance_abs: if rhs_norm == 0.0 {
+                recon_tol
+            } else {
+                recon_tol * rhs_norm
+            },
+            ..Self::default()
+        }
+    }
+
+    /// SciPy's test on the initial residual ‖r₀‖ (stored in `residual_norm`): an absolute
+    /// `recon_tol`, or below the absolute tolerance.
+    pub fn start_is_converged(&self, recon_tol: f64) -> bool {
+        self.residual_norm <= recon_tol || self.residual_norm < self.tolerance_abs
+    }
+
     /// ‖r‖ / ‖Aᵀb‖ (0 when the right-hand side is zero).
     pub fn relative_residual(&self) -> f64 {
         if self.rhs_norm > 0.0 {
@@ -83,16 +103,7 @@ pub(crate) fn solve<Op: NormalOperator>(
     let mut ws = sys.workspace();
 
     let rhs = sys.rhs();
-    let rhs_norm = dot(rhs, rhs, &mut partials).sqrt();
-    let mut report = CgReport {
-        rhs_norm,
-        tolerance_abs: if rhs_norm == 0.0 {
-            recon_tol
-        } else {
-            recon_tol * rhs_norm
-        },
-        ..CgReport::default()
-    };
+    let mut report = CgReport::for_rhs(dot(rhs, rhs, &mut partials).sqrt(), recon_tol);
 
     let true_residual =
         |x: &[f64], r: &mut [f64], ws: &mut Op::Workspace, q: &mut [f64], parts: &mut [f64]| {
@@ -102,7 +113,7 @@ pub(crate) fn solve<Op: NormalOperator>(
 
     let mut rr = true_residual(&x, &mut r, &mut ws, &mut q, &mut partials);
     report.residual_norm = rr.sqrt();
-    if report.residual_norm <= recon_tol || report.residual_norm < report.tolerance_abs {
+    if report.start_is_converged(recon_tol) {
         report.converged = true;
         return report;
     }

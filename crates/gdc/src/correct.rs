@@ -108,6 +108,39 @@ impl GdcGraph {
         }
     }
 
+    /// The result of solving these points: the prediction with the free pixels set to
+    /// `solution` (the free depths, empty unless [`GdcGraph::status`] is `Corrected`) and every
+    /// LiDAR pixel pasted (only the subsample mask's pixels, if one is given), with
+    /// `cg`, this graph's timings and, as the total, the time since `started`.
+    pub fn into_output(
+        self,
+        pred_depth_m: &DepthMap,
+        lidar_m: &DepthMap,
+        subsample_mask: Option<&[bool]>,
+        solution: &[f64],
+        cg: CgReport,
+        started: Instant,
+    ) -> GdcOutput {
+        let status = self.status();
+        let depth_m = corrected_depth(
+            pred_depth_m,
+            lidar_m,
+            subsample_mask,
+            &self.point_pixels[..self.n_free],
+            solution,
+        );
+        let mut timings = self.timings;
+        timings.total = started.elapsed();
+        GdcOutput {
+            depth_m,
+            masks: self.masks,
+            status,
+            cg,
+            degenerate_rows: self.degenerate_rows,
+            timings,
+        }
+    }
+
     /// The anchors' LiDAR depths (m), in point order.
     pub fn anchor_depths_m(&self, lidar_m: &DepthMap) -> Vec<f64> {
         let lidar = lidar_m.as_slice();
@@ -351,27 +384,21 @@ fn run(
         );
     }
 
-    let depth_m = corrected_depth(
+    let mut graph = graph;
+    graph.timings = timings;
+    Ok(graph.into_output(
         pred_depth_m,
         lidar_m,
         subsample_mask,
-        &graph.point_pixels[..n_free],
         &solution,
-    );
-    timings.total = start.elapsed();
-    Ok(GdcOutput {
-        depth_m,
-        masks: graph.masks,
-        status,
-        cg: report,
-        degenerate_rows: graph.degenerate_rows,
-        timings,
-    })
+        report,
+        start,
+    ))
 }
 
 /// The output map of a correction: the prediction (only the subsample mask's pixels, if one is
 /// given; 0 elsewhere) with the free pixels set to `solution` and every LiDAR pixel pasted.
-pub fn corrected_depth(
+fn corrected_depth(
     pred_depth_m: &DepthMap,
     lidar_m: &DepthMap,
     subsample_mask: Option<&[bool]>,
