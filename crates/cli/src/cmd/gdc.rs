@@ -29,9 +29,11 @@ fn params(args: &GdcArgs) -> fd_gdc::GdcParams {
 pub(crate) enum FrameSolver {
     /// `fd_gdc::correct` (Rust, CPU).
     Cpu,
-    /// `fd_gdc_torch::correct_on_device` (libtorch tensors).
+    /// `fd_gdc_torch::correct_on_device` (libtorch tensors), one frame at a time: the frames
+    /// in flight read, project and write in parallel, but their GPU temporaries (up to a few
+    /// hundred MB a frame) would add up, and kernels on one stream run in turn anyway.
     #[cfg(feature = "nn")]
-    Device(tch::Device, fd_gdc_torch::KnnSearch),
+    Device(tch::Device, fd_gdc_torch::KnnSearch, std::sync::Mutex<()>),
 }
 
 impl FrameSolver {
@@ -45,6 +47,7 @@ impl FrameSolver {
             Ok(Self::Device(
                 device,
                 fd_gdc_torch::KnnSearch::for_device(device),
+                std::sync::Mutex::new(()),
             ))
         }
         #[cfg(not(feature = "nn"))]
@@ -67,10 +70,13 @@ impl FrameSolver {
         match self {
             Self::Cpu => Ok(fd_gdc::correct(pred_m, lidar, calib, params)?),
             #[cfg(feature = "nn")]
-            Self::Device(device, search) => Ok(fd_gdc_torch::correct_on_device(
-                *device, pred_m, lidar, calib, params, None, search,
-            )?
-            .0),
+            Self::Device(device, search, one_at_a_time) => {
+                let _turn = one_at_a_time.lock().unwrap_or_else(|e| e.into_inner());
+                Ok(fd_gdc_torch::correct_on_device(
+                    *device, pred_m, lidar, calib, params, None, search,
+                )?
+                .0)
+            }
         }
     }
 }
