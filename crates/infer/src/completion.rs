@@ -6,7 +6,7 @@
 //!   sparse PNG and intrinsics and preprocesses them while the network runs);
 //!   [`crate::Predictor::predict_sparse`] runs one [`crate::SparseFrameInput`].
 //! - [`CompletionSink`] writes each prediction as the benchmark's uint16 PNG
-//!   ([`SubmissionWriter`], file names from [`submission_file_name`]); a test-set output folder
+//!   ([`SubmissionWriter`], file names from [`fd_kitti::completion::submission_file_name`]); a test-set output folder
 //!   is what one zips for the benchmark server.
 //!
 //! Models: a checkpoint trained on completion data records

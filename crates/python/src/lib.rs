@@ -1,8 +1,8 @@
 //! `fusiondepth._native`: the Python extension module of fusiondepth (PyO3 + rust-numpy, abi3).
 //!
-//! Thin wrappers over the library crates: arguments are checked and converted in [`arrays`],
+//! Thin wrappers over the library crates: arguments are checked and converted in `arrays`,
 //! the work runs with the GIL released, and library errors become Python exceptions with the
-//! CLI's messages ([`errors`]). The Python package `fusiondepth` re-exports these functions and
+//! CLI's messages (`errors`). The Python package `fusiondepth` re-exports these functions and
 //! adds `fusiondepth.compat.plpp`, a drop-in for Pseudo-LiDAR++'s `GDC()`.
 
 mod arrays;

@@ -44,7 +44,7 @@ fn gray(r: f32, g: f32, b: f32) -> f32 {
     0.299 * r + 0.587 * g + 0.114 * b
 }
 
-/// torchvision `ColorJitter` on a CHW [0,1] image: the four operations with fresh factors in a
+/// torchvision `ColorJitter` on a CHW \[0, 1\] image: the four operations with fresh factors in a
 /// random order (the official run draws them independently per frame).
 pub fn jitter(mut chw: Vec<f32>, n: usize, cfg: &JitterConfig, rng: &mut impl Rng) -> Vec<f32> {
     let draw = |rng: &mut dyn rand::RngCore, [a, b]: [f64; 2]| -> f32 {

@@ -20,7 +20,7 @@ use crate::data::augment::jitter;
 use crate::data::{DataConfig, PerFrame};
 use crate::TrainError;
 
-/// One sample as CHW f32 planes (what [`collate`] stacks).
+/// One sample as CHW f32 planes (what [`crate::data::loader::collate`] stacks).
 #[derive(Debug, Clone)]
 pub struct TrainSample {
     /// Index in the split.

@@ -1,9 +1,9 @@
 //! The run machinery both stages use: the shared part of a run configuration and the optimiser
 //! schedule ([`common`]), the step loop ([`steps`]), the resume state ([`state`]), checkpoint
-//! folders ([`checkpoint`]), the CSV loss log ([`log`]) and the loss plot ([`plot`]).
+//! folders ([`checkpoint`]), the CSV loss log (`log`) and the loss plot ([`plot`]).
 //!
 //! Nothing here knows a stage: what the loop needs of one (loader, losses, validation,
-//! checkpoint writer) comes through [`steps::StepStage`], so stage modules import `run` and
+//! checkpoint writer) comes through `steps::StepStage`, so stage modules import `run` and
 //! never the reverse.
 
 pub mod checkpoint;

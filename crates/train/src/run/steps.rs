@@ -2,8 +2,8 @@
 //! per-step torch seed, a NaN stop (loss before each step, weights before each checkpoint),
 //! Adam, the effective config and a CSV loss log written from the first step, validation and
 //! checkpoints every N steps and at epoch ends, and a progress report after every step. A stage
-//! supplies its loader, its losses ([`StepLosses`]), its validation and its checkpoint writer
-//! ([`StepStage`]); the loop knows nothing else of it.
+//! supplies its loader, its losses (`StepLosses`), its validation and its checkpoint writer
+//! (`StepStage`); the loop knows nothing else of it.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
