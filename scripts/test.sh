@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command (README, .ci/run): installs what the build needs when it is absent
 # (libtorch from PyPI into a git-ignored venv, for the fd-nn crate), then runs the same checks as CI:
-# formatting, clippy with warnings as errors, the Python package's tests, and every test of the
+# formatting, clippy with warnings as errors, the API docs, the Python package's tests, and every test of the
 # workspace (all failures listed).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -25,6 +25,8 @@ echo "== cargo fmt --check"
 cargo fmt --all --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+echo "== cargo doc (broken or private intra-doc links are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
 echo "== torch-free binary (cargo build -p fusiondepth --no-default-features)"
 # Built first and copied aside: the test step below rebuilds the default binary in place.
 cargo clippy -p fusiondepth --no-default-features --quiet -- -D warnings
