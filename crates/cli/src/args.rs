@@ -349,6 +349,10 @@ pub struct EvalArgs {
     /// with `--completion-root`, the GDC-corrected depth is what is evaluated).
     #[arg(long, requires = "model")]
     pub gdc: bool,
+    /// Run that GDC on libtorch tensors on this device (`cpu`, `cuda`, `cuda:N`) instead of the
+    /// Rust solver.
+    #[arg(long, requires = "gdc")]
+    pub gdc_device: Option<String>,
     /// What the predictions hold.
     #[arg(long, value_enum, default_value_t = PredKind::Depth)]
     pub pred_kind: PredKind,

@@ -374,6 +374,37 @@ fn train_resume_and_evaluate_a_model() {
     ] {
         assert!(images.join(name).is_file(), "missing image {name}");
     }
+    // The same evaluation with GDC on libtorch tensors: the GDC row within 0.5 % of the Rust
+    // solver's (the same correction up to rounding carried through the early-stopped CG).
+    let json_tensor = tmp.path().join("eval_tensor.json");
+    ok(&[
+        "eval",
+        "--model",
+        s(&model),
+        "--data",
+        s(&data),
+        "--split",
+        s(&splits.join("test_files.txt")),
+        "--gt-source",
+        "synth",
+        "--gdc",
+        "--gdc-device",
+        "cpu",
+        "--threads",
+        "1",
+        "--json",
+        s(&json_tensor),
+    ]);
+    let tensor_report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json_tensor).unwrap()).unwrap();
+    let tensor_abs_rel = tensor_report["rows"][1]["metric"]["mean"]["abs_rel"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (tensor_abs_rel - metric_abs_rel(1)).abs() <= 5e-3 * metric_abs_rel(1),
+        "tensor GDC AbsRel {tensor_abs_rel} vs {}",
+        metric_abs_rel(1)
+    );
     infer_with(&model, &data, &splits, tmp.path());
     refine_with(&model, &data, &splits, tmp.path());
 }

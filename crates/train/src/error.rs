@@ -64,6 +64,14 @@ pub enum TrainError {
         /// The cause.
         cause: fd_gdc::GdcError,
     },
+    /// GDC on libtorch tensors failed on a frame.
+    #[error("{frame}: GDC: {cause}")]
+    DeviceGdc {
+        /// The frame.
+        frame: String,
+        /// The cause.
+        cause: fd_gdc_torch::DeviceGdcError,
+    },
     /// Evaluating a model on a frame failed.
     #[error("evaluating frame {frame}: {cause}")]
     Evaluate {

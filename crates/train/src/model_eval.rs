@@ -149,6 +149,9 @@ pub struct ModelEvalOptions<'a> {
     pub gt_source: GtSource,
     /// Also evaluate after GDC.
     pub gdc: bool,
+    /// Run that GDC on libtorch tensors on this device (`fd_gdc_torch`) instead of the Rust
+    /// solver on the CPU (`None`).
+    pub gdc_device: Option<tch::Device>,
     /// Folder for depth/error images of the first `num_images` frames.
     pub images: Option<&'a Path>,
     /// How many frames get images.
@@ -215,7 +218,20 @@ pub fn evaluate_model(
                 let calib = raw.calibration(f.drive.date())?;
                 let cam = calib.camera(f.camera)?;
                 let gdc_calib = fd_gdc::GdcCalib::from_matrix(&cam.p_rect).map_err(gdc_err)?;
-                let out = fd_gdc::correct(&pred, &lidar, &gdc_calib, params).map_err(gdc_err)?;
+                let out = match opts.gdc_device {
+                    None => fd_gdc::correct(&pred, &lidar, &gdc_calib, params).map_err(gdc_err)?,
+                    Some(device) => {
+                        let search = fd_gdc_torch::KnnSearch::for_device(device);
+                        fd_gdc_torch::correct_on_device(
+                            device, &pred, &lidar, &gdc_calib, params, None, &search,
+                        )
+                        .map_err(|cause| TrainError::DeviceGdc {
+                            frame: id.clone(),
+                            cause,
+                        })?
+                        .0
+                    }
+                };
                 rows[1]
                     .push(&id, &out.depth_m, &gt, &frame.lidar_native_m)
                     .map_err(metrics_err)?;

@@ -159,6 +159,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 label: "FusionDepth stage 1",
                 gt_source: GtSource::Velodyne,
                 gdc: true,
+                gdc_device: None,
                 images: Some(&out.join("images")),
                 num_images: 3,
             },

@@ -52,6 +52,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             label: "network",
             gt_source: super::train::gt_source(args.gt_source),
             gdc: args.gdc,
+            gdc_device: gdc_device(args)?,
             images: args.images.as_deref(),
             num_images: args.num_images,
         },
@@ -99,6 +100,7 @@ pub fn run_completion(args: &EvalArgs, root: &Path) -> Result<()> {
             device: fd_nn::parse_device(&args.device)?,
             beams: BeamMode::AsIs,
             gdc: args.gdc.then(fd_gdc::GdcParams::completion),
+            gdc_device: gdc_device(args)?,
             ..PredictorOptions::default()
         },
     )?;
@@ -117,4 +119,13 @@ pub fn run_completion(args: &EvalArgs, root: &Path) -> Result<()> {
         summary.succeeded as f64 / summary.wall.as_secs_f64().max(1e-9)
     );
     super::eval::print_report(&report, args.json.as_deref())
+}
+
+/// `--gdc-device`, parsed (`None`: the Rust solver).
+fn gdc_device(args: &EvalArgs) -> Result<Option<tch::Device>> {
+    Ok(args
+        .gdc_device
+        .as_deref()
+        .map(fd_nn::parse_device)
+        .transpose()?)
 }
