@@ -213,7 +213,7 @@ fn corrections_match_the_cpu_solver_and_the_official_outputs() {
 }
 
 #[test]
-fn nothing_to_solve_and_bad_input_are_reported() {
+fn runs_repeat_and_nothing_to_solve_and_bad_input_are_reported() {
     let Some(dir) = fixture_dir("gdc") else {
         return;
     };
@@ -230,6 +230,13 @@ fn nothing_to_solve_and_bad_input_are_reported() {
             &KnnSearch::default(),
         )
     };
+    // No atomics anywhere: two runs give the same bits (on a GPU too, under gpu-check.sh).
+    let (first, _) = run(&f.lidar, None).expect("device gdc");
+    let (second, _) = run(&f.lidar, None).expect("device gdc");
+    let bits =
+        |o: &GdcOutput| -> Vec<u32> { o.depth_m.as_slice().iter().map(|v| v.to_bits()).collect() };
+    assert!(bits(&first) == bits(&second), "two runs differ");
+
     let (out, _) = run(&DepthMap::zeros(f.pred.size()), None).expect("no anchors is not an error");
     assert_eq!(out.status, GdcStatus::NoAnchors);
     assert_eq!(out.depth_m.as_slice(), f.pred.as_slice());

@@ -19,6 +19,8 @@
 //!    plain loop the parity tests were first written against; the two give the same bits.
 //! 5. Output: the prediction with free pixels replaced and every LiDAR pixel pasted.
 //!
+//! The same correction on libtorch tensors (for GPUs) is the `fd-gdc-torch` crate.
+//!
 //! Entry points: [`correct`], [`correct_subsampled`] (PL++ batch mode), [`correct_batch`]
 //! (frames in memory), [`correct_stream`] (a data set: frames loaded on demand, a few in
 //! flight, per-frame errors and progress), and [`build_graph`] for stage-by-stage parity
