@@ -322,26 +322,28 @@ fn train_resume_and_evaluate_a_model() {
 
     let json = tmp.path().join("eval.json");
     let images = tmp.path().join("images");
-    let table = ok(&[
-        "eval",
-        "--model",
-        s(&model),
-        "--data",
-        s(&data),
-        "--split",
-        s(&splits.join("test_files.txt")),
-        "--gt-source",
-        "synth",
-        "--gdc",
-        "--threads",
-        "1",
-        "--json",
-        s(&json),
-        "--images",
-        s(&images),
-        "--num-images",
-        "1",
-    ]);
+    let test_split = splits.join("test_files.txt");
+    let eval_args = |json: &Path| {
+        vec![
+            "eval".to_owned(),
+            "--model".into(),
+            s(&model).into(),
+            "--data".into(),
+            s(&data).into(),
+            "--split".into(),
+            s(&test_split).into(),
+            "--gt-source".into(),
+            "synth".into(),
+            "--gdc".into(),
+            "--threads".into(),
+            "1".into(),
+            "--json".into(),
+            s(json).into(),
+        ]
+    };
+    let mut args = eval_args(&json);
+    args.extend(["--images", s(&images), "--num-images", "1"].map(String::from));
+    let table = ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(table.contains("network + GDC"), "{table}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -377,24 +379,9 @@ fn train_resume_and_evaluate_a_model() {
     // The same evaluation with GDC on libtorch tensors: the GDC row within 0.5 % of the Rust
     // solver's (the same correction up to rounding carried through the early-stopped CG).
     let json_tensor = tmp.path().join("eval_tensor.json");
-    ok(&[
-        "eval",
-        "--model",
-        s(&model),
-        "--data",
-        s(&data),
-        "--split",
-        s(&splits.join("test_files.txt")),
-        "--gt-source",
-        "synth",
-        "--gdc",
-        "--gdc-device",
-        "cpu",
-        "--threads",
-        "1",
-        "--json",
-        s(&json_tensor),
-    ]);
+    let mut args = eval_args(&json_tensor);
+    args.extend(["--gdc-device", "cpu"].map(String::from));
+    ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let tensor_report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json_tensor).unwrap()).unwrap();
     let tensor_abs_rel = tensor_report["rows"][1]["metric"]["mean"]["abs_rel"]
