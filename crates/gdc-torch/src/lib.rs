@@ -102,14 +102,7 @@ pub fn correct_on_device(
     subsample_mask: Option<&[bool]>,
     search: &KnnSearch,
 ) -> Result<(GdcOutput, DeviceGdcStats), DeviceGdcError> {
-    if params.subsample != subsample_mask.is_some() {
-        return Err(GdcError::SubsampleMismatch(if params.subsample {
-            "these parameters enable voxel subsampling: give the subsample mask"
-        } else {
-            "a subsample mask was given but params.subsample is false"
-        })
-        .into());
-    }
+    fd_gdc::check_subsample(params, subsample_mask)?;
     let start = Instant::now();
     let mut graph = fd_gdc::select_points(pred_depth_m, lidar_m, calib, params, subsample_mask)?;
     let mut timings = graph.timings;

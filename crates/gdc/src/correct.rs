@@ -192,12 +192,25 @@ pub fn correct(
     calib: &GdcCalib,
     params: &GdcParams,
 ) -> Result<GdcOutput, GdcError> {
-    if params.subsample {
-        return Err(GdcError::SubsampleMismatch(
-            "these parameters enable voxel subsampling: call correct_subsampled with the mask",
-        ));
-    }
+    check_subsample(params, None)?;
     on_pool(|| run(pred_depth_m, lidar_m, calib, params, None))
+}
+
+/// Whether a subsample mask is given exactly when `params.subsample` asks for one.
+pub fn check_subsample(
+    params: &GdcParams,
+    subsample_mask: Option<&[bool]>,
+) -> Result<(), GdcError> {
+    match (params.subsample, subsample_mask.is_some()) {
+        (true, false) => Err(GdcError::SubsampleMismatch(
+            "these parameters enable voxel subsampling: give the subsample mask \
+             (correct_subsampled)",
+        )),
+        (false, true) => Err(GdcError::SubsampleMismatch(
+            "a subsample mask was given but params.subsample is false",
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// [`correct`] restricted to the pseudo-LiDAR pixels of `subsample_mask` (row-major, one per
@@ -209,11 +222,7 @@ pub fn correct_subsampled(
     params: &GdcParams,
     subsample_mask: &[bool],
 ) -> Result<GdcOutput, GdcError> {
-    if !params.subsample {
-        return Err(GdcError::SubsampleMismatch(
-            "a subsample mask was given but params.subsample is false",
-        ));
-    }
+    check_subsample(params, Some(subsample_mask))?;
     on_pool(|| run(pred_depth_m, lidar_m, calib, params, Some(subsample_mask)))
 }
 

@@ -53,8 +53,8 @@ pub use batch::{
 pub use calib::GdcCalib;
 pub use cg::CgReport;
 pub use correct::{
-    build_graph, correct, correct_batch, correct_subsampled, select_points, GdcFrame, GdcGraph,
-    GdcOutput, GdcStatus, GdcTimings,
+    build_graph, check_subsample, correct, correct_batch, correct_subsampled, select_points,
+    GdcFrame, GdcGraph, GdcOutput, GdcStatus, GdcTimings,
 };
 pub use error::GdcError;
 pub use masks::GdcMasks;
