@@ -126,14 +126,7 @@ pub fn correct_on_device(
         .map_err(|failure| match failure {
             Failure::Torch(e) => torch_error(device, e.to_string()),
             Failure::Degenerate(point) => {
-                let px = graph.point_pixels[point] as usize;
-                let width = pred_depth_m.width();
-                GdcError::DegenerateNeighbourhood {
-                    row: px / width,
-                    col: px % width,
-                    k: params.k,
-                }
-                .into()
+                graph.degenerate_error(point, pred_depth_m.width()).into()
             }
         })?;
         solution = solved.solution;

@@ -141,6 +141,17 @@ impl GdcGraph {
         }
     }
 
+    /// The error for point `point`, whose neighbour depths are all equal, under
+    /// [`crate::DegeneratePolicy::Fail`] (`width`: the image width, to name its pixel).
+    pub fn degenerate_error(&self, point: usize, width: usize) -> GdcError {
+        let px = self.point_pixels[point] as usize;
+        GdcError::DegenerateNeighbourhood {
+            row: px / width,
+            col: px % width,
+            k: self.k,
+        }
+    }
+
     /// The anchors' LiDAR depths (m), in point order.
     pub fn anchor_depths_m(&self, lidar_m: &DepthMap) -> Vec<f64> {
         let lidar = lidar_m.as_slice();
@@ -333,14 +344,7 @@ fn graph_stages(
             graph.weights = weights;
             graph.degenerate_rows = degenerate_rows;
         }
-        Err(point) => {
-            let px = graph.point_pixels[point] as usize;
-            return Err(GdcError::DegenerateNeighbourhood {
-                row: px / width,
-                col: px % width,
-                k,
-            });
-        }
+        Err(point) => return Err(graph.degenerate_error(point, width)),
     }
     timings.weights = t.elapsed();
     graph.timings = timings;
