@@ -17,7 +17,7 @@ use std::time::Instant;
 use criterion::Criterion;
 use fd_nn::nets::DepthInput;
 use fd_nn::refine::{refine_maps, RatioWindow};
-use fd_nn::{Architecture, FusionModel, Intrinsics, ModelInput, ModelOutput};
+use fd_nn::{Architecture, FusionModel, Intrinsics, IntrinsicsTensors, ModelInput, ModelOutput};
 use tch::{Device, Kind, Tensor};
 
 const H: i64 = 192;

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
+pub use fd_data::{LidarInput, ResizeFilter};
 use fd_geom::{BeamSelection, LidarAlignment, PdrMode, PdrWindow};
 
 use crate::nets::{Architecture, Fusion, FusionNets};
@@ -615,41 +616,6 @@ pub struct Preprocessing {
     /// training default then).
     #[serde(default)]
     pub resize: ResizeFilter,
-}
-
-/// Resampling filter of the RGB brought to the network size.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ResizeFilter {
-    /// Lanczos, support 3 (PIL `ANTIALIAS`, the reference).
-    #[default]
-    Lanczos3,
-    /// Bilinear (triangle): several times faster, slightly softer.
-    Triangle,
-}
-
-impl ResizeFilter {
-    /// The `image` crate's filter.
-    pub fn filter(self) -> image::imageops::FilterType {
-        match self {
-            ResizeFilter::Lanczos3 => image::imageops::FilterType::Lanczos3,
-            ResizeFilter::Triangle => image::imageops::FilterType::Triangle,
-        }
-    }
-}
-
-/// What a network's sparse LiDAR input is made from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LidarInput {
-    /// A velodyne scan sub-sampled with [`Preprocessing::beams`] (FusionDepth's 4-beam setting).
-    #[default]
-    #[serde(alias = "sampled-scan")]
-    SampledScan,
-    /// The whole scan as projected into the image (KITTI depth completion's `velodyne_raw`
-    /// maps); [`Preprocessing::beams`] does not apply.
-    #[serde(alias = "full-scan")]
-    FullScan,
 }
 
 /// The official LiDAR term's scale (reference §7.4).

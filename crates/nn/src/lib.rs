@@ -27,7 +27,7 @@ pub use decoder::{DepthDecoder, DepthOut};
 pub use device::parse_device;
 pub use error::NnError;
 pub use geometry::{disp_to_depth, lower_median};
-pub use intrinsics::Intrinsics;
+pub use intrinsics::{Intrinsics, IntrinsicsTensors};
 pub use nets::{
     Architecture, DepthInput, DepthNet, Fusion, FusionNets, ModelInput, ModelOutput, RefineNet,
 };
@@ -35,4 +35,4 @@ pub use pose::{PoseNet, RelPose, SourcePoses};
 pub use resnet::{Backbone, Features, ResnetEncoder};
 
 /// One value per output scale s = 0..3 (resolution H/2^s × W/2^s).
-pub type PerScale<T> = [T; 4];
+pub use fd_data::PerScale;

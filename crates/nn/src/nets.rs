@@ -6,7 +6,7 @@ use tch::{nn, Tensor};
 
 use crate::decoder::{DecoderConfig, DepthDecoder, DepthOut};
 use crate::geometry::{disp_to_depth, MAX_DEPTH, MIN_DEPTH};
-use crate::intrinsics::Intrinsics;
+use crate::intrinsics::{Intrinsics, IntrinsicsTensors};
 use crate::pose::PoseNet;
 use crate::refine::{refine_maps, RatioWindow, RefineMaps};
 use crate::resnet::{Backbone, Features, ResnetEncoder};

@@ -20,6 +20,9 @@ pub enum TrainError {
     /// LiDAR preprocessing.
     #[error(transparent)]
     Geom(#[from] fd_geom::GeomError),
+    /// A training sample (its files, its settings or its buffers).
+    #[error(transparent)]
+    Data(#[from] fd_data::DataError),
     /// A file could not be read or written.
     #[error("{}: {cause}", .path.display())]
     Io {

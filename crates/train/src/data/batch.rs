@@ -4,32 +4,7 @@ use tch::{Device, Tensor};
 
 use fd_nn::PerScale;
 
-/// One value per frame of a training triplet (frame ids −1, 0, +1 of one camera).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct PerFrame<T> {
-    /// Frame −1.
-    pub prev: T,
-    /// Frame 0 (the target view).
-    pub cur: T,
-    /// Frame +1.
-    pub next: T,
-}
-
-impl<T> PerFrame<T> {
-    /// Applies `f` to each frame.
-    pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> PerFrame<U> {
-        PerFrame {
-            prev: f(&self.prev),
-            cur: f(&self.cur),
-            next: f(&self.next),
-        }
-    }
-
-    /// `[prev, cur, next]` by reference.
-    pub fn as_array(&self) -> [&T; 3] {
-        [&self.prev, &self.cur, &self.next]
-    }
-}
+use crate::data::PerFrame;
 
 /// A stage-1 batch. Only frame 0 needs the un-augmented pyramid (smoothness at scale s); the
 /// photometric loss always compares at scale 0, so the source frames carry scale 0 only.

@@ -17,7 +17,7 @@ use fd_nn::checkpoint::{Provenance, Stage};
 use fd_nn::{CheckpointMeta, FusionModel};
 
 use crate::adam::Adam;
-use crate::data::{collate, DataConfig, Loader, TrainBatch, TrainDataset, TrainSample};
+use crate::data::{build_batch, DataConfig, Loader, TrainBatch, TrainDataset};
 use crate::eval::EvalSummary;
 use crate::run::checkpoint::{write_checkpoint, OPTIMIZER_FILE};
 use crate::run::steps::{run_step_loop, LoopSettings, StepLosses, StepStage};
@@ -46,19 +46,20 @@ impl StepLosses for RefineLossTerms {
 fn teacher_plane(
     dataset: &TrainDataset,
     teacher_dir: &Path,
-    sample: &TrainSample,
+    index: usize,
+    flipped: bool,
 ) -> Result<Vec<f32>, TrainError> {
-    let frame = &dataset.frames()[sample.index];
+    let frame = &dataset.frames()[index];
     let path = teacher_path(teacher_dir, frame);
     let native = fd_kitti::depth_io::read_depth_npy(&path)?;
     let [h, w] = dataset.config().input_hw;
     let small =
         resize_bilinear_cv2(&native, ImageSize::new(w, h)).map_err(|e| TrainError::Sample {
-            index: sample.index,
+            index,
             frame: path.display().to_string(),
             reason: e.to_string(),
         })?;
-    Ok(if sample.flipped {
+    Ok(if flipped {
         small.flipped_lr().into_vec()
     } else {
         small.into_vec()
@@ -74,24 +75,16 @@ fn stage2_loader(
     seed: u64,
     epoch: u64,
 ) -> Result<Loader<(TrainBatch, Tensor)>, TrainError> {
-    Loader::start_with(
-        dataset,
-        batches,
-        "fd-refine",
-        move |ds, i| {
-            let s = ds.sample(i, seed, epoch)?;
-            let t = teacher_plane(ds, &teacher_dir, &s)?;
-            Ok((s, t))
-        },
-        |cfg, pairs| {
-            let [h, w] = cfg.input_hw.map(|d| d as i64);
-            let (samples, planes): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
-            let batch = collate(&samples, cfg)?;
-            let teacher =
-                Tensor::from_slice(&planes.concat()).view([samples.len() as i64, 1, h, w]);
-            Ok((batch, teacher))
-        },
-    )
+    Loader::start_with(dataset, batches, "fd-refine", move |ds, scratch, idx| {
+        let (batch, infos) = build_batch(ds, scratch, idx, seed, epoch)?;
+        let [h, w] = ds.config().input_hw.map(|d| d as i64);
+        let mut planes = Vec::with_capacity(idx.len() * (h * w) as usize);
+        for (&i, info) in idx.iter().zip(&infos) {
+            planes.extend(teacher_plane(ds, &teacher_dir, i, info.flipped)?);
+        }
+        let teacher = Tensor::from_slice(&planes).view([idx.len() as i64, 1, h, w]);
+        Ok((batch, teacher))
+    })
 }
 
 /// The training frames that have a teacher; missing ones are an error under
