@@ -27,13 +27,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let sampler = BeamSampler::new(cfg.beams.clone())?;
     let mut pdr = PdrBuilder::new(cfg.pdr_mode, PdrWindow::official_for(net))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let mut t = [0f64; 10];
+    let mut t = [0f64; 11];
     let names = [
         "read image file",
         "decode PNG",
         "decode JPEG",
         "resize to 640x192",
-        "read velodyne",
+        "parse velodyne",
         "sample 4 beams",
         "project + pool",
         "PDR",
@@ -66,7 +66,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut small = vec![0u8; 3 * net.area()];
         resizer.resize(img.as_raw(), size, None, &mut small, net, cfg.resize);
         lap(3, &mut s);
-        let scan = png_raw.read_velodyne(&f.drive, f.frame)?;
+        let vpath = png_raw.velodyne_path(&f.drive, f.frame);
+        let vbytes = std::fs::read(&vpath)?;
+        lap(10, &mut s);
+        let scan = fd_kitti::velodyne::parse_bin(&vpath, &vbytes)?;
         lap(4, &mut s);
         let cloud = sampler.sample(&scan.cloud);
         lap(5, &mut s);

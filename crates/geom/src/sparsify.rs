@@ -80,26 +80,44 @@ impl AngularGrid {
 
     /// The grid cell `(row, col)` of a point (no box filter applied here).
     pub fn cell(&self, p: &VeloPoint) -> GridCell {
+        GridCell {
+            row: self.row(p),
+            col: self.col(p),
+        }
+    }
+
+    /// The elevation bin of a point: `trunc((2° − asin(z/d)) / 0.4°)`, clipped.
+    #[inline]
+    pub fn row(&self, p: &VeloPoint) -> usize {
         let (x, y, z) = (p[0], p[1], p[2]);
         let mut d = (x * x + y * y + z * z).sqrt();
-        let mut r = (x * x + y * y).sqrt();
         if d == 0.0 {
             d = 1e-6;
         }
+        let dtheta = (0.4 * 64.0 / self.rows as f64).to_radians();
+        let theta = 2f64.to_radians() - f64::from((z / d).asin());
+        clip_bin(theta / dtheta, self.rows)
+    }
+
+    /// The azimuth bin of a point: `trunc((45° − asin(y/r)) / (90°/cols))`, clipped.
+    #[inline]
+    pub fn col(&self, p: &VeloPoint) -> usize {
+        let (x, y) = (p[0], p[1]);
+        let mut r = (x * x + y * y).sqrt();
         if r == 0.0 {
             r = 1e-6;
         }
         let dphi = (90.0 / self.cols as f64).to_radians();
-        let dtheta = (0.4 * 64.0 / self.rows as f64).to_radians();
         let phi = 45f64.to_radians() - f64::from((y / r).asin());
-        let theta = 2f64.to_radians() - f64::from((z / d).asin());
-        // `as i64` truncates towards zero (saturating), like numpy's `astype(int)`.
-        let clip = |v: f64, n: usize| ((v as i64).max(0) as usize).min(n - 1);
-        GridCell {
-            row: clip(theta / dtheta, self.rows),
-            col: clip(phi / dphi, self.cols),
-        }
+        clip_bin(phi / dphi, self.cols)
     }
+}
+
+/// `as i64` truncates towards zero (saturating), like numpy's `astype(int)`; then clipped to
+/// `0..n`.
+#[inline]
+fn clip_bin(v: f64, n: usize) -> usize {
+    ((v as i64).max(0) as usize).min(n - 1)
 }
 
 impl Default for AngularGrid {
@@ -275,10 +293,27 @@ impl BeamSampler {
         let cols = self.grid.cols;
         // Point index + 1 of the last writer of each cell; 0 = empty.
         let mut owner = vec![0u32; self.grid.rows * cols];
+        // With a row selection only the kept rows' cells matter: the azimuth (a second arcsine)
+        // is computed for their points only. The cells of kept rows are the same either way.
+        let wanted: Option<Vec<bool>> = match &self.selection {
+            BeamSelection::Rows(rows) => {
+                let mut w = vec![false; self.grid.rows];
+                for &r in rows.rows() {
+                    if let Some(slot) = w.get_mut(r) {
+                        *slot = true;
+                    }
+                }
+                Some(w)
+            }
+            BeamSelection::Random { .. } => None,
+        };
         for (i, p) in cloud.points.iter().enumerate() {
             if self.filter.contains(p) {
-                let c = self.grid.cell(p);
-                owner[c.row * cols + c.col] = i as u32 + 1;
+                let row = self.grid.row(p);
+                if wanted.as_ref().is_some_and(|w| !w[row]) {
+                    continue;
+                }
+                owner[row * cols + self.grid.col(p)] = i as u32 + 1;
             }
         }
         let mut out = SampledScan {
