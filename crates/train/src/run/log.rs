@@ -4,10 +4,11 @@ use std::path::{Path, PathBuf};
 
 use crate::run::checkpoint::write_file_atomic;
 use crate::run::plot::plot_loss_curve;
+use crate::run::steps::StepTiming;
 use crate::TrainError;
 
-/// The CSV loss log (`log.csv`: step, epoch, lr, total, then the named terms) and the loss
-/// curve. Rows are appended as they are written, so a long run does not rewrite its whole log;
+/// The CSV loss log (`log.csv`: step, epoch, lr, total, the named terms, then where the step's
+/// time went: data_ms, forward_ms, backward_ms, optimiser_ms) and the loss curve. Rows are appended as they are written, so a long run does not rewrite its whole log;
 /// on resume the file is rewritten once without the rows past the resumed step (those steps are
 /// redone), and a last line cut off by a crash is dropped.
 #[derive(Debug)]
@@ -17,7 +18,13 @@ pub(crate) struct LossLog {
     curve: Vec<(u64, f64)>,
     /// Rows already in the file (a header counts as a row).
     written: usize,
+    /// Whether the header has the timing columns (a log begun by an older version lacks them,
+    /// and its rows go on without them).
+    timing_columns: bool,
 }
+
+/// The timing columns at the end of each row.
+const TIMING_HEADER: &str = "data_ms,forward_ms,backward_ms,optimiser_ms";
 
 impl LossLog {
     /// Reads `out_dir/log.csv` if there is one, keeping the rows up to `step`.
@@ -49,11 +56,13 @@ impl LossLog {
                 Some((s, it.next()?.parse().ok()?))
             })
             .collect();
+        let timing_columns = rows.first().is_none_or(|h| h.ends_with(TIMING_HEADER));
         Ok(Self {
             path,
             written: rows.len(),
             rows,
             curve,
+            timing_columns,
         })
     }
 
@@ -65,6 +74,7 @@ impl LossLog {
         lr: f64,
         loss: f64,
         terms: &[(String, f64)],
+        timing: &StepTiming,
     ) {
         if self.rows.is_empty() {
             let mut header = "step,epoch,lr,total".to_owned();
@@ -72,11 +82,24 @@ impl LossLog {
                 header.push(',');
                 header.push_str(k);
             }
+            header.push(',');
+            header.push_str(TIMING_HEADER);
             self.rows.push(header);
+            self.timing_columns = true;
         }
         let mut row = format!("{step},{epoch},{lr:e},{loss}");
         for (_, v) in terms.iter().skip(1) {
             row.push_str(&format!(",{v}"));
+        }
+        if self.timing_columns {
+            let ms = |s: f64| s * 1e3;
+            row.push_str(&format!(
+                ",{:.2},{:.2},{:.2},{:.2}",
+                ms(timing.data_s),
+                ms(timing.forward_s),
+                ms(timing.backward_s),
+                ms(timing.optimiser_s)
+            ));
         }
         self.rows.push(row);
         self.curve.push((step, loss));
@@ -142,16 +165,31 @@ mod tests {
     fn the_loss_log_appends_and_a_resume_drops_later_and_cut_off_rows() {
         let dir = tempfile::tempdir().unwrap();
         let terms = |v: f64| vec![("total".to_owned(), v), ("smooth/0".to_owned(), v / 10.0)];
+        let timing = StepTiming {
+            data_s: 0.004,
+            forward_s: 0.02,
+            backward_s: 0.03,
+            optimiser_s: 0.001,
+        };
         let mut log = LossLog::open(dir.path(), 0).unwrap();
         for step in 1..=3 {
-            log.push(step, 0, 1e-4, step as f64, &terms(step as f64));
+            log.push(step, 0, 1e-4, step as f64, &terms(step as f64), &timing);
             log.write().unwrap();
         }
         let path = dir.path().join("log.csv");
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text.lines().count(), 4, "{text}");
         assert!(
-            text.starts_with("step,epoch,lr,total,smooth/0\n1,0,"),
+            text.starts_with(
+                "step,epoch,lr,total,smooth/0,data_ms,forward_ms,backward_ms,optimiser_ms\n1,0,"
+            ),
+            "{text}"
+        );
+        assert!(
+            text.lines()
+                .nth(1)
+                .unwrap()
+                .ends_with(",4.00,20.00,30.00,1.00"),
             "{text}"
         );
         // A crash in the middle of appending step 4's row, then a resume from step 2.
@@ -159,7 +197,7 @@ mod tests {
         let mut log = LossLog::open(dir.path(), 2).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         assert_eq!(text.lines().count(), 3, "{text}");
-        log.push(3, 0, 1e-4, 30.0, &terms(30.0));
+        log.push(3, 0, 1e-4, 30.0, &terms(30.0), &timing);
         log.finish(dir.path()).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         let last = text.lines().last().unwrap();

@@ -17,4 +17,6 @@ pub use checkpoint::{checkpoints_dir, latest_checkpoint};
 pub use common::{OptimConfig, RunCommon, Schedule};
 pub use plot::plot_loss_curve;
 pub use state::RunState;
-pub use steps::{StepReport, TrainSummary, RUN_CONFIG_FILE};
+pub use steps::{
+    StepReport, StepTiming, TrainSummary, DATA_BOUND_SHARE, RUN_CONFIG_FILE, TIMING_WINDOW,
+};

@@ -28,6 +28,69 @@ pub const RUN_CONFIG_FILE: &str = "run_config.json";
 /// dies) before its first checkpoint still shows its losses.
 const LOG_WRITE_INTERVAL: Duration = Duration::from_secs(10);
 
+/// Where one optimiser step's time went, in seconds. On a GPU the device is synchronised before
+/// each split point, so each part holds its kernels, not only their launches.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StepTiming {
+    /// Waiting for the loader's next batch.
+    pub data_s: f64,
+    /// Moving the batch to the device, the forward pass and the losses.
+    pub forward_s: f64,
+    /// The backward pass.
+    pub backward_s: f64,
+    /// The optimiser update.
+    pub optimiser_s: f64,
+}
+
+/// Share of the step spent waiting for data above which the progress says the run is
+/// data-bound.
+pub const DATA_BOUND_SHARE: f64 = 0.3;
+
+impl StepTiming {
+    /// The whole step.
+    pub fn total_s(&self) -> f64 {
+        self.data_s + self.forward_s + self.backward_s + self.optimiser_s
+    }
+
+    /// Waiting for data over the whole step (0 for an empty timing).
+    pub fn data_share(&self) -> f64 {
+        let t = self.total_s();
+        if t > 0.0 {
+            self.data_s / t
+        } else {
+            0.0
+        }
+    }
+
+    /// True when waiting for data takes more than [`DATA_BOUND_SHARE`] of the step.
+    pub fn is_data_bound(&self) -> bool {
+        self.data_share() > DATA_BOUND_SHARE
+    }
+
+    fn add(&mut self, o: &StepTiming) {
+        self.data_s += o.data_s;
+        self.forward_s += o.forward_s;
+        self.backward_s += o.backward_s;
+        self.optimiser_s += o.optimiser_s;
+    }
+
+    fn scaled(&self, k: f64) -> StepTiming {
+        StepTiming {
+            data_s: self.data_s * k,
+            forward_s: self.forward_s * k,
+            backward_s: self.backward_s * k,
+            optimiser_s: self.optimiser_s * k,
+        }
+    }
+}
+
+/// Waits for the device's queued kernels, so the host clock measures them.
+fn synchronise(device: tch::Device) {
+    if let tch::Device::Cuda(i) = device {
+        tch::Cuda::synchronize(i as i64);
+    }
+}
+
 /// What the progress callback sees after every step.
 #[derive(Debug, Clone, Serialize)]
 pub struct StepReport {
@@ -45,6 +108,10 @@ pub struct StepReport {
     pub terms: Vec<(String, f64)>,
     /// Training throughput over the run so far.
     pub samples_per_s: f64,
+    /// Where this step's time went.
+    pub timing: StepTiming,
+    /// Mean step timing over the last [`TIMING_WINDOW`] steps (what the progress shows).
+    pub timing_recent: StepTiming,
     /// Estimated seconds left.
     pub eta_s: f64,
     /// Validation result, when one ran after this step.
@@ -52,6 +119,9 @@ pub struct StepReport {
     /// Checkpoint written after this step.
     pub checkpoint: Option<PathBuf>,
 }
+
+/// Steps averaged in [`StepReport::timing_recent`].
+pub const TIMING_WINDOW: usize = 20;
 
 /// What a finished run returns.
 #[derive(Debug, Clone, Serialize)]
@@ -66,6 +136,8 @@ pub struct TrainSummary {
     pub last_val: Option<EvalSummary>,
     /// Mean training throughput of this call.
     pub samples_per_s: f64,
+    /// Mean step timing of this call.
+    pub timing_mean: StepTiming,
     /// Whether the callback stopped the run early.
     pub stopped_by_callback: bool,
 }
@@ -159,6 +231,8 @@ pub(crate) trait StepStage<C> {
     fn validate(&mut self) -> Result<Option<EvalSummary>, TrainError>;
     /// Writes the checkpoint of `state` and returns its folder.
     fn checkpoint(&mut self, opt: &Adam, state: &RunState<C>) -> Result<PathBuf, TrainError>;
+    /// The device the steps run on.
+    fn device(&self) -> tch::Device;
 }
 
 /// Runs the steps from `state` to `settings.total_steps` (see the module docs). `progress` may
@@ -182,6 +256,9 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     let mut last_val = None;
     let mut stopped = false;
     let bs = lp.batch_size as f64;
+    let device = stage.device();
+    let mut recent: std::collections::VecDeque<StepTiming> = Default::default();
+    let mut timing_sum = StepTiming::default();
 
     'epochs: while state.step < lp.total_steps && state.epoch < lp.schedule.epochs {
         let lr = lp.schedule.lr_at(state.epoch);
@@ -191,12 +268,24 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 .into_iter()
                 .skip(state.batch_in_epoch as usize)
                 .collect();
-        for batch in stage.loader(batches, state.epoch)? {
+        let mut loader = stage.loader(batches, state.epoch)?;
+        loop {
+            let waited = Instant::now();
+            let Some(batch) = loader.next() else {
+                break;
+            };
             let batch = batch?;
+            let mut timing = StepTiming {
+                data_s: waited.elapsed().as_secs_f64(),
+                ..StepTiming::default()
+            };
+            let forward = Instant::now();
             // The tie-break noise of the minimum re-projection is drawn per step.
             tch::manual_seed((lp.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
             let terms = stage.losses(batch, state)?;
+            // Reading the loss waits for the forward kernels.
             let loss = terms.total().double_value(&[]);
+            timing.forward_s = forward.elapsed().as_secs_f64();
             if !loss.is_finite() {
                 return Err(TrainError::NonFiniteLoss {
                     step: state.step + 1,
@@ -204,15 +293,31 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                     last_checkpoint,
                 });
             }
+            let backward = Instant::now();
             opt.zero_grad();
             terms.total().backward();
+            synchronise(device);
+            timing.backward_s = backward.elapsed().as_secs_f64();
+            let update = Instant::now();
             opt.step();
+            synchronise(device);
+            timing.optimiser_s = update.elapsed().as_secs_f64();
+            timing_sum.add(&timing);
+            if recent.len() == TIMING_WINDOW {
+                recent.pop_front();
+            }
+            recent.push_back(timing);
+            let mut timing_recent = StepTiming::default();
+            for t in &recent {
+                timing_recent.add(t);
+            }
+            let timing_recent = timing_recent.scaled(1.0 / recent.len() as f64);
             state.step += 1;
             state.batch_in_epoch += 1;
             state.adam_steps = opt.steps;
             let named = terms.named();
             drop(terms);
-            log.push(state.step, state.epoch, lr, loss, &named);
+            log.push(state.step, state.epoch, lr, loss, &named, &timing);
 
             let epoch_done = state.batch_in_epoch >= lp.per_epoch;
             let finished = state.step >= lp.total_steps;
@@ -260,6 +365,8 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 loss,
                 terms: named,
                 samples_per_s: done * bs / elapsed,
+                timing,
+                timing_recent,
                 eta_s: elapsed / done * (lp.total_steps - state.step) as f64,
                 val: val_report,
                 checkpoint: ckpt,
@@ -283,6 +390,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
         last_checkpoint,
         last_val,
         samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
+        timing_mean: timing_sum.scaled(1.0 / (state.step - start_step).max(1) as f64),
         stopped_by_callback: stopped,
     })
 }

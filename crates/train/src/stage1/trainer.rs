@@ -254,6 +254,10 @@ impl StepStage<RunConfig> for Stage1Steps<'_> {
     type Batch = TrainBatch;
     type Losses = LossTerms;
 
+    fn device(&self) -> tch::Device {
+        self.device
+    }
+
     fn loader(
         &self,
         batches: Vec<Vec<usize>>,

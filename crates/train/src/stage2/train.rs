@@ -231,6 +231,10 @@ impl StepStage<RefineRunConfig> for Stage2Steps<'_> {
     type Batch = (TrainBatch, Tensor);
     type Losses = RefineLossTerms;
 
+    fn device(&self) -> tch::Device {
+        self.device
+    }
+
     fn loader(
         &self,
         batches: Vec<Vec<usize>>,
