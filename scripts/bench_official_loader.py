@@ -347,23 +347,38 @@ def run_format(ext, args, lines, indices, checkout_tools, ours_cls):
         from torch.utils.data import DataLoader, Subset
         loaders = []
         for name, ds in columns[:2]:  # official and ours with the cache off
+            # A worker that hangs (e.g. a thread pool that did not survive the fork) raises after
+            # `timeout` seconds instead of blocking the run; the column is then reported failed.
             loaders.append((name, DataLoader(Subset(ds, indices), batch_size=BATCH_SIZE, shuffle=False,
-                                             num_workers=w, persistent_workers=w > 0)))
+                                             num_workers=w, persistent_workers=w > 0,
+                                             timeout=300 if w > 0 else 0)))
         dl_rates = {name: [] for name, _ in loaders}
+        failed = {}
         for r in range(args.rounds):
             parts = []
             for name, loader in loaders:
-                rate = time_loader(loader)
+                if name in failed:
+                    continue
+                try:
+                    rate = time_loader(loader)
+                except Exception as e:
+                    failed[name] = f"{type(e).__name__}: {e}".splitlines()[0]
+                    parts.append(f"{name} failed ({failed[name]})")
+                    continue
                 dl_rates[name].append(rate)
                 parts.append(f"{name} {rate:6.2f}/s")
             say(f"  DataLoader(num_workers={w}) round {r + 1}: " + "  ".join(parts)
                 + f"  (load {loadavg()})")
-        dl = {name: statistics.median(v) for name, v in dl_rates.items()}
-        line = (f"{ext} DataLoader(num_workers={w}, batch_size={BATCH_SIZE}): "
-                f"official {dl['official']:.2f} samples/s")
-        if len(loaders) > 1:
-            name = loaders[1][0]
-            line += f", {name} {dl[name]:.2f} samples/s = {dl[name] / dl['official']:.2f}x official"
+        dl = {name: statistics.median(v) for name, v in dl_rates.items() if name not in failed}
+        line = f"{ext} DataLoader(num_workers={w}, batch_size={BATCH_SIZE}):"
+        for name, _ in loaders:
+            if name in failed:
+                line += f" {name} failed ({failed[name]});"
+            elif name == "official" or "official" not in dl:
+                line += f" {name} {dl[name]:.2f} samples/s;"
+            else:
+                line += f" {name} {dl[name]:.2f} samples/s = {dl[name] / dl['official']:.2f}x official;"
+        line = line.rstrip(";")
         say(line + f" (median of {args.rounds} rounds; round 1 includes starting the workers; "
             f"load {loadavg()})")
         del loaders
