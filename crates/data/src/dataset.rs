@@ -327,6 +327,19 @@ impl TrainDataset {
         self.cache.stats()
     }
 
+    /// Tells the frame cache the order in which the samples of an epoch will be built (sample
+    /// indices), so that it keeps the frames needed soonest; without it the cache drops the
+    /// oldest frame. Building samples in another order stays correct, only slower.
+    pub fn plan_epoch(&self, order: &[usize]) {
+        self.cache.plan(self.frames.len(), order, |i| {
+            let cur = &self.frames[i];
+            [cur.neighbour(-1), Some(cur.clone()), cur.neighbour(1)]
+                .into_iter()
+                .flatten()
+                .collect()
+        });
+    }
+
     /// Scratch space for [`Self::sample_into`] (one per thread).
     pub fn scratch(&self) -> Result<SampleScratch, DataError> {
         let window = self
@@ -434,7 +447,7 @@ impl TrainDataset {
         {
             let frame = self
                 .cache
-                .get_or_load(f, || self.load_frame(index, f, &mut scratch.resizer))?;
+                .get_or_load(f, index, || self.load_frame(index, f, &mut scratch.resizer))?;
             scratch.rgb.clear();
             scratch.rgb.extend_from_slice(&frame.rgb);
             if flipped {

@@ -2,8 +2,9 @@
 //! JPEG (quality 92, monodepth2's conversion):
 //! - samples/s of one core (`TrainDataset::sample_into` on one thread with its scratch, what a
 //!   loader worker does) over a shuffled epoch, with the frame cache off, bounded to 1/8 of the
-//!   frames (a 2 GiB cache against KITTI's ~40 000 Eigen-Zhou frames), and holding the whole set
-//!   (a second epoch);
+//!   frames (a 2 GiB cache against KITTI's ~40 000 Eigen-Zhou frames; the second epoch, with
+//!   the epoch's order planned as the loader plans it), and holding the whole set (a second
+//!   epoch);
 //! - the `Loader` (batches written into their tensors) at 1 and N workers, cache off, and the
 //!   scaling between them;
 //! - the cache hit rate of each run and the peak RSS.
@@ -127,6 +128,8 @@ fn one_core(ds: &TrainDataset, epochs: u64) -> (f64, f64) {
     let (mut rate, mut hit_rate) = (0.0, 0.0);
     for epoch in 0..epochs {
         let order = epoch_order(ds.len(), 1, epoch);
+        // What the loader does at an epoch's start.
+        ds.plan_epoch(&order);
         let before = ds.cache_stats();
         let t = Instant::now();
         for &i in &order {

@@ -231,6 +231,7 @@ impl<T: Send + 'static> Loader<T> {
             + Sync
             + 'static,
     ) -> Result<Self, TrainError> {
+        dataset.plan_epoch(&batches.concat());
         let cfg = dataset.config();
         let workers = cfg.worker_count().min(batches.len()).max(1);
         let prefetch = cfg.prefetch.max(1);
