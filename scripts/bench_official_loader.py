@@ -379,8 +379,8 @@ def run_format(ext, args, lines, indices, checkout_tools, ours_cls):
             else:
                 line += f" {name} {dl[name]:.2f} samples/s = {dl[name] / dl['official']:.2f}x official;"
         line = line.rstrip(";")
-        say(line + f" (median of {args.rounds} rounds; round 1 includes starting the workers; "
-            f"load {loadavg()})")
+        start = "; round 1 includes starting the workers" if w > 0 else ""
+        say(line + f" (median of {args.rounds} rounds{start}; load {loadavg()})")
         del loaders
     return summary
 
