@@ -2,13 +2,17 @@
 //!
 //! Bad arrays, arguments and file contents are `ValueError`; a missing file is
 //! `FileNotFoundError` and any other I/O failure `OSError` (both with the path in the message);
-//! whatever is left (internal states a user cannot cause) is `RuntimeError`.
+//! a sample index past the end is `IndexError`; whatever is left (internal states a user cannot
+//! cause) is `RuntimeError`.
 
+use fd_data::DataError;
 use fd_gdc::GdcError;
 use fd_geom::GeomError;
 use fd_kitti::KittiError;
 use fd_metrics::MetricsError;
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyIndexError, PyOSError, PyRuntimeError, PyValueError,
+};
 use pyo3::PyErr;
 
 /// A `ValueError` with `message`.
@@ -63,5 +67,19 @@ pub(crate) fn metrics(e: MetricsError) -> PyErr {
         | MetricsError::NanPrediction { .. }
         | MetricsError::BadScaleRatio { .. } => PyValueError::new_err(message),
         _ => PyRuntimeError::new_err(message),
+    }
+}
+
+/// The exception for a training-sample error: the file's own exception for KITTI data, so a
+/// missing image is `FileNotFoundError` naming it.
+pub(crate) fn data(e: DataError) -> PyErr {
+    match e {
+        DataError::Kitti(e) => kitti(e),
+        DataError::Geom(e) => geom(e),
+        DataError::OutOfRange { .. } => PyIndexError::new_err(e.to_string()),
+        DataError::InvalidSetting { .. }
+        | DataError::NoFrames { .. }
+        | DataError::Sample { .. } => PyValueError::new_err(e.to_string()),
+        _ => PyRuntimeError::new_err(e.to_string()),
     }
 }

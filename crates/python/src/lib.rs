@@ -3,9 +3,11 @@
 //! Thin wrappers over the library crates: arguments are checked and converted in `arrays`,
 //! the work runs with the GIL released, and library errors become Python exceptions with the
 //! CLI's messages (`errors`). The Python package `fusiondepth` re-exports these functions and
-//! adds `fusiondepth.compat.plpp`, a drop-in for Pseudo-LiDAR++'s `GDC()`.
+//! adds `fusiondepth.compat.plpp`, a drop-in for Pseudo-LiDAR++'s `GDC()`, and
+//! `fusiondepth.data`, the training samples (`data`).
 
 mod arrays;
+mod data;
 mod errors;
 mod gdc;
 mod kitti;
@@ -19,6 +21,7 @@ use pyo3::prelude::*;
 #[pyo3(name = "_native")]
 fn native_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<kitti::Calibration>()?;
+    m.add_class::<data::KittiTriplets>()?;
     m.add_function(wrap_pyfunction!(kitti::read_calib, m)?)?;
     m.add_function(wrap_pyfunction!(kitti::read_velodyne, m)?)?;
     m.add_function(wrap_pyfunction!(kitti::write_velodyne, m)?)?;

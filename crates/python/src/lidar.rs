@@ -27,7 +27,7 @@ fn preset_rows(name: &str) -> PyResult<BeamRows> {
 }
 
 /// The selection of `sparsify`'s `rows` / `random` / `seed` arguments, as the CLI's flags.
-fn selection(
+pub(crate) fn selection(
     rows: Option<&Bound<'_, PyAny>>,
     random: Option<i64>,
     seed: u64,
@@ -133,6 +133,17 @@ pub(crate) fn project<'py>(
     Ok(arrays::depth_map_to_py(py, map))
 }
 
+/// The LiDAR placement of an `alignment` argument ("pad": official pad and max-pool).
+pub(crate) fn lidar_alignment(alignment: &str) -> PyResult<LidarAlignment> {
+    match alignment {
+        "pad" => Ok(LidarAlignment::Pad),
+        "aligned" => Ok(LidarAlignment::Aligned),
+        _ => Err(errors::value_error(format!(
+            "alignment must be \"pad\" or \"aligned\", got {alignment:?}"
+        ))),
+    }
+}
+
 /// The sparse LiDAR map at network resolution (`fusiondepth project --net-size`): float32
 /// (h, w) metres, from the scan projected into camera `cam`'s native image.
 #[pyfunction]
@@ -155,18 +166,9 @@ pub(crate) fn lidar_map<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let cloud = arrays::scan(scan, "scan")?;
     let (image_from_velo, native) = kitti::projection_of(calib, cam, native_size, "native_size")?;
-    let alignment = match alignment {
-        "pad" => LidarAlignment::Pad,
-        "aligned" => LidarAlignment::Aligned,
-        _ => {
-            return Err(errors::value_error(format!(
-                "alignment must be \"pad\" or \"aligned\", got {alignment:?}"
-            )))
-        }
-    };
     let opts = LidarMapOptions {
         net_size: arrays::size_hw("net_size", net_size)?,
-        alignment,
+        alignment: lidar_alignment(alignment)?,
         projection: projection_options(depth, pixel)?,
     };
     let map = py

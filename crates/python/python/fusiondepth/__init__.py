@@ -7,7 +7,8 @@ sizes are ``(H, W)`` tuples as numpy orders them; matrices are float64. Array ar
 C-contiguous with finite values and the stated dtype, otherwise ``ValueError`` says which
 argument is wrong and how. The work runs with the GIL released.
 
-``fusiondepth.compat.plpp.GDC`` is a drop-in for Pseudo-LiDAR++'s ``gdc.GDC()``.
+``fusiondepth.compat.plpp.GDC`` is a drop-in for Pseudo-LiDAR++'s ``gdc.GDC()``;
+``fusiondepth.data.KittiTriplets`` gives the stage-1 training samples as a PyTorch-style dataset.
 """
 
 from ._native import (
@@ -27,13 +28,14 @@ from ._native import (
     write_depth_png,
     write_velodyne,
 )
-from . import compat
+from . import compat, data
 
 __all__ = [
     "Calibration",
     "__version__",
     "compat",
     "completion_metrics",
+    "data",
     "eigen_metrics",
     "gdc",
     "gdc_batch",

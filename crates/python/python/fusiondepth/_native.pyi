@@ -48,6 +48,58 @@ class Calibration:
     def image_from_velo(self, cam: int = 2) -> F64:
         """(3, 4) ``P_rect_0X · R_rect_00 · [R|T]``: velodyne points → homogeneous pixels."""
 
+SampleKey = Union[str, Tuple[str, int], Tuple[str, int, int]]
+
+class KittiTriplets:
+    """FusionDepth stage-1 training samples from a KITTI raw folder and a monodepth2 split file,
+    a map-style dataset (``fusiondepth.data.KittiTriplets``).
+
+    Items are dicts with the official trainer's keys: ``("color", f, 0)`` and
+    ``("color_aug", f, 0)`` (3, H, W) in [0, 1] for f in (-1, 0, 1); ``("color", 0, s)`` for
+    s in 1..3; ``("2channel", f, 0)`` (2, H, W) PDRs and ``"2channel"`` (frame 0's);
+    ``"4beam"`` (1, H, W) metres/100; ``("K", s)``, ``("inv_K", s)`` (4, 4) for s in 0..3;
+    ``"index"``, ``"flipped"``, ``"jittered"``. All arrays float32. Flip and jitter are drawn
+    from (seed, epoch, index)."""
+
+    def __init__(
+        self,
+        root: PathLike,
+        split: PathLike,
+        size: Size = (192, 640),
+        *,
+        seed: int = 0,
+        epoch: int = 0,
+        image_ext: Optional[Literal["png", "jpg"]] = None,
+        flip_prob: float = 0.5,
+        jitter_prob: float = 0.5,
+        cache_mib: int = 2048,
+        beams: Union[None, str, Sequence[int]] = None,
+        alignment: Literal["pad", "aligned"] = "pad",
+    ) -> None:
+        """``size`` is (H, W), multiples of 32; ``image_ext=None`` tries ``.jpg`` then ``.png``;
+        ``beams`` are rows of the 64×1024 grid (default 2, 7, 12, 16) or a ``sparsify`` name;
+        ``alignment`` as ``lidar_map``'s ("pad" needs twice ``size`` to hold the native image:
+        at least 192×640 for KITTI). Bad settings raise ``ValueError``; a missing split file
+        ``FileNotFoundError``."""
+    def __len__(self) -> int: ...
+    def __getitem__(self, index: int) -> Dict[SampleKey, Union[F32, int, bool]]:
+        """Sample ``index`` (negative counts from the end; ``IndexError`` past the end). A
+        missing file raises ``FileNotFoundError``, a malformed one ``ValueError``, naming it."""
+    def set_epoch(self, epoch: int) -> None:
+        """Sets the epoch the augmentation is drawn from (call it before each epoch)."""
+    @property
+    def epoch(self) -> int:
+        """The epoch the augmentation is drawn from."""
+    @property
+    def seed(self) -> int:
+        """The seed the augmentation is drawn from."""
+    @property
+    def size(self) -> Size:
+        """The network input size (H, W)."""
+    @property
+    def cache_stats(self) -> Dict[str, float]:
+        """The frame cache's ``hits``, ``misses``, ``frames``, ``bytes`` and ``hit_rate``."""
+
 def read_calib(date_dir: PathLike) -> Calibration:
     """Reads ``calib_cam_to_cam.txt`` and ``calib_velo_to_cam.txt`` of a KITTI raw date folder.
 
