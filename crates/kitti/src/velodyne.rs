@@ -34,7 +34,7 @@ pub fn parse_bin(path: &Path, bytes: &[u8]) -> Result<VeloScan, KittiError> {
     if bytes.is_empty() {
         return Err(KittiError::malformed(path, "empty scan (0 bytes)"));
     }
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(KittiError::malformed(
             path,
             format!(
