@@ -135,6 +135,9 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     if let Some(v) = args.workers {
         cfg.common.data.workers = v;
     }
+    if let Some(v) = args.cache_mib {
+        cfg.common.data.cache_mib = v;
+    }
     if let Some(v) = args.seed {
         cfg.common.seed = v;
     }
@@ -248,7 +251,7 @@ pub(crate) fn with_progress(
             hinted = true;
             pb.println(format!(
                 "hint: steps wait for data {:.0} % of the time; more loader workers (--workers), \
-                 JPEG images, or a frame cache holding the set (data.cache_mib) feed them faster",
+                 JPEG images, or a frame cache holding the set (--cache-mib) feed them faster",
                 100.0 * t.data_share()
             ));
         }
