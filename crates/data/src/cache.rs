@@ -184,7 +184,12 @@ impl FrameCache {
     /// Sets the epoch's order: `frames_of(i)` are the frames sample `i` reads, `order` the
     /// sample indices in the order they will be built (`n` samples in the set). Entries held
     /// from the last epoch are ranked by their first use in this one.
-    pub(crate) fn plan(&self, n: usize, order: &[usize], frames_of: impl Fn(usize) -> Vec<FrameRef>) {
+    pub(crate) fn plan(
+        &self,
+        n: usize,
+        order: &[usize],
+        frames_of: impl Fn(usize) -> Vec<FrameRef>,
+    ) {
         if self.shard_cap_bytes == 0 {
             return;
         }
@@ -362,7 +367,9 @@ mod tests {
         // In order, each frame's three uses come one after the other: all but the first hit.
         let sequential: Vec<usize> = (0..n).collect();
         let c = FrameCache::new(5, 8 << 20);
-        c.plan(n, &sequential, |i| (i..i + 3).map(|f| frame(f as u32)).collect());
+        c.plan(n, &sequential, |i| {
+            (i..i + 3).map(|f| frame(f as u32)).collect()
+        });
         assert_eq!(run(&c, &sequential), (3 * n - (n + 2)) as u64);
     }
 
