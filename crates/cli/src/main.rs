@@ -9,6 +9,12 @@ mod progress;
 
 use clap::Parser;
 
+/// mimalloc keeps freed pages for reuse: with glibc's allocator, the multi-megabyte buffers of
+/// each training frame (decoded image, velodyne scan, PDR planes) go back to the kernel and cost
+/// ~1.5 ms of page faults per frame to get again.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     let cli = args::Cli::parse();
     init_logging(cli.verbose);

@@ -39,6 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "PDR",
         "u8 -> f32 planes",
         "jitter (all 4 ops)",
+        "read velodyne file",
     ];
     let mut lap = |i: usize, s: &mut Instant| {
         t[i] += s.elapsed().as_secs_f64() * 1e3;

@@ -44,17 +44,18 @@ pub fn parse_bin(path: &Path, bytes: &[u8]) -> Result<VeloScan, KittiError> {
             ),
         ));
     }
-    let mut points = Vec::with_capacity(bytes.len() / 16);
-    let mut dropped = 0usize;
-    for chunk in bytes.chunks_exact(16) {
-        let f = |i: usize| f32::from_le_bytes([chunk[i], chunk[i + 1], chunk[i + 2], chunk[i + 3]]);
-        let p: VeloPoint = [f(0), f(4), f(8), f(12)];
-        if p[..3].iter().all(|v| v.is_finite()) {
-            points.push(p);
-        } else {
-            dropped += 1;
-        }
-    }
+    // Decoded in one exact-size pass, then the rare non-finite points dropped in a second: the
+    // branch-free first pass runs at memory speed (a scan is ~120 000 points).
+    let mut points: Vec<VeloPoint> = bytes
+        .chunks_exact(16)
+        .map(|c| {
+            let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
+            [f(0), f(4), f(8), f(12)]
+        })
+        .collect();
+    let read = points.len();
+    points.retain(|p| p[..3].iter().all(|v| v.is_finite()));
+    let dropped = read - points.len();
     if dropped > 0 {
         tracing::warn!(
             "{}: dropped {dropped} of {} points with non-finite coordinates",

@@ -23,6 +23,10 @@ use fd_train::data::{
     epoch_batches, epoch_order, DataConfig, Loader, PerFrame, SampleBuffers, TrainDataset,
 };
 
+/// The allocator the `fusiondepth` binary uses (see its main.rs).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn env_usize(name: &str, default: usize) -> usize {
     std::env::var(name)
         .ok()
