@@ -18,8 +18,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let frames: Vec<_> = fd_kitti::split::read_split(std::path::Path::new(&split))?
         .frames()
-        .cloned()
         .take(40)
+        .cloned()
         .collect();
     let cfg = DataConfig::default();
     let net = cfg.net_size();
