@@ -31,7 +31,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let _ = image::imageops::resize(&img, 640, 192, image::imageops::FilterType::Lanczos3);
         t_image += t.elapsed().as_secs_f64();
         let t = std::time::Instant::now();
-        resizer.resize(img.as_raw(), size, None, &mut new, net, ResizeFilter::Lanczos3);
+        resizer.resize(
+            img.as_raw(),
+            size,
+            None,
+            &mut new,
+            net,
+            ResizeFilter::Lanczos3,
+        );
         t_fir += t.elapsed().as_secs_f64();
     }
     println!(
