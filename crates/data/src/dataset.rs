@@ -50,6 +50,40 @@ pub struct TrainSample {
     pub jittered: bool,
 }
 
+impl TrainSample {
+    /// A sample of zeros with the arrays of `layout` (to build into with
+    /// [`TrainDataset::sample_into`] and [`Self::buffers`]).
+    pub fn zeroed(index: usize, layout: SampleLayout) -> Self {
+        let planes = |len: usize| PerFrame::from_array([0; 3].map(|_| vec![0f32; len]));
+        Self {
+            index,
+            color: planes(layout.color()),
+            color_pyramid: std::array::from_fn(|s| vec![0f32; layout.pyramid(s)]),
+            color_aug: planes(layout.color()),
+            pdr: planes(layout.pdr()),
+            lidar_div100: vec![0f32; layout.lidar()],
+            k_normalised: [0.0; 4],
+            flipped: false,
+            jittered: false,
+        }
+    }
+
+    /// The arrays as [`SampleBuffers`].
+    pub fn buffers(&mut self) -> SampleBuffers<'_> {
+        let [c0, c1, c2] = self.color.as_mut_array();
+        let [a0, a1, a2] = self.color_aug.as_mut_array();
+        let [p0, p1, p2] = self.pdr.as_mut_array();
+        let [l0, l1, l2, l3] = &mut self.color_pyramid;
+        SampleBuffers {
+            color: PerFrame::from_array([c0, c1, c2].map(Vec::as_mut_slice)),
+            color_pyramid: [l0, l1, l2, l3].map(Vec::as_mut_slice),
+            color_aug: PerFrame::from_array([a0, a1, a2].map(Vec::as_mut_slice)),
+            pdr: PerFrame::from_array([p0, p1, p2].map(Vec::as_mut_slice)),
+            lidar_div100: &mut self.lidar_div100,
+        }
+    }
+}
+
 /// What a sample is besides its arrays.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SampleInfo {
@@ -366,43 +400,12 @@ impl TrainDataset {
 
     /// Builds sample `index` with augmentation drawn from (seed, epoch, index).
     pub fn sample(&self, index: usize, seed: u64, epoch: u64) -> Result<TrainSample, DataError> {
-        let layout = self.layout();
-        let planes = |len: usize| PerFrame::from_array([0; 3].map(|_| vec![0f32; len]));
-        let mut color = planes(layout.color());
-        let mut color_aug = planes(layout.color());
-        let mut pdr = planes(layout.pdr());
-        let mut color_pyramid: PerScale<Vec<f32>> =
-            std::array::from_fn(|s| vec![0f32; layout.pyramid(s)]);
-        let mut lidar_div100 = vec![0f32; layout.lidar()];
-        let mut scratch = self.scratch()?;
-        let [c0, c1, c2] = color.as_mut_array();
-        let [a0, a1, a2] = color_aug.as_mut_array();
-        let [p0, p1, p2] = pdr.as_mut_array();
-        let [l0, l1, l2, l3] = &mut color_pyramid;
-        let info = self.sample_into(
-            index,
-            seed,
-            epoch,
-            &mut scratch,
-            SampleBuffers {
-                color: PerFrame::from_array([c0, c1, c2].map(Vec::as_mut_slice)),
-                color_pyramid: [l0, l1, l2, l3].map(Vec::as_mut_slice),
-                color_aug: PerFrame::from_array([a0, a1, a2].map(Vec::as_mut_slice)),
-                pdr: PerFrame::from_array([p0, p1, p2].map(Vec::as_mut_slice)),
-                lidar_div100: &mut lidar_div100,
-            },
-        )?;
-        Ok(TrainSample {
-            index,
-            color,
-            color_pyramid,
-            color_aug,
-            pdr,
-            lidar_div100,
-            k_normalised: info.k_normalised,
-            flipped: info.flipped,
-            jittered: info.jittered,
-        })
+        let mut sample = TrainSample::zeroed(index, self.layout());
+        let info = self.sample_into(index, seed, epoch, &mut self.scratch()?, sample.buffers())?;
+        sample.k_normalised = info.k_normalised;
+        sample.flipped = info.flipped;
+        sample.jittered = info.jittered;
+        Ok(sample)
     }
 
     /// Builds sample `index` (augmentation from (seed, epoch, index)) into `out`, whose lengths

@@ -19,9 +19,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use fd_kitti::{ImageExt, ImagePolicy, KittiRaw};
-use fd_train::data::{
-    epoch_batches, epoch_order, DataConfig, Loader, PerFrame, SampleBuffers, TrainDataset,
-};
+use fd_train::data::{epoch_batches, epoch_order, DataConfig, Loader, TrainDataset, TrainSample};
 
 /// The allocator the `fusiondepth` binary uses (see its main.rs).
 #[global_allocator]
@@ -119,15 +117,7 @@ fn drive(dir: &Path, frames: usize) -> (PathBuf, PathBuf) {
 /// One core: `sample_into` over the shuffled epochs `epochs` of `ds` on this thread; samples/s
 /// and cache hit rate of the last epoch.
 fn one_core(ds: &TrainDataset, epochs: u64) -> (f64, f64) {
-    let layout = ds.layout();
-    let planes = |len: usize| PerFrame::from_array([0; 3].map(|_| vec![0f32; len]));
-    let (mut color, mut aug, mut pdr) = (
-        planes(layout.color()),
-        planes(layout.color()),
-        planes(layout.pdr()),
-    );
-    let mut pyramid: [Vec<f32>; 4] = std::array::from_fn(|s| vec![0f32; layout.pyramid(s)]);
-    let mut lidar = vec![0f32; layout.lidar()];
+    let mut sample = TrainSample::zeroed(0, ds.layout());
     let mut scratch = ds.scratch().expect("scratch");
     let (mut rate, mut hit_rate) = (0.0, 0.0);
     for epoch in 0..epochs {
@@ -137,24 +127,8 @@ fn one_core(ds: &TrainDataset, epochs: u64) -> (f64, f64) {
         let before = ds.cache_stats();
         let t = Instant::now();
         for &i in &order {
-            let [c0, c1, c2] = color.as_mut_array();
-            let [a0, a1, a2] = aug.as_mut_array();
-            let [p0, p1, p2] = pdr.as_mut_array();
-            let [l0, l1, l2, l3] = &mut pyramid;
-            ds.sample_into(
-                i,
-                1,
-                epoch,
-                &mut scratch,
-                SampleBuffers {
-                    color: PerFrame::from_array([c0, c1, c2].map(Vec::as_mut_slice)),
-                    color_pyramid: [l0, l1, l2, l3].map(Vec::as_mut_slice),
-                    color_aug: PerFrame::from_array([a0, a1, a2].map(Vec::as_mut_slice)),
-                    pdr: PerFrame::from_array([p0, p1, p2].map(Vec::as_mut_slice)),
-                    lidar_div100: &mut lidar,
-                },
-            )
-            .expect("sample");
+            ds.sample_into(i, 1, epoch, &mut scratch, sample.buffers())
+                .expect("sample");
         }
         rate = order.len() as f64 / t.elapsed().as_secs_f64();
         let after = ds.cache_stats();

@@ -149,17 +149,12 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
 
 /// Prints what a training run did (`what`: e.g. "trained the RefineNet").
 pub(crate) fn print_summary(what: &str, summary: &TrainSummary) {
-    let t = &summary.timing_mean;
     println!(
-        "{what} {} steps ({} in this run, {:.2} samples/s; mean step {:.0} ms: data {:.0} %, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms); last checkpoint: {}",
+        "{what} {} steps ({} in this run, {:.2} samples/s; mean step {}); last checkpoint: {}",
         summary.steps,
         summary.steps_this_run,
         summary.samples_per_s,
-        1e3 * t.total_s(),
-        100.0 * t.data_share(),
-        1e3 * t.forward_s,
-        1e3 * t.backward_s,
-        1e3 * t.optimiser_s,
+        summary.timing_mean.describe(),
         summary
             .last_checkpoint
             .as_deref()
@@ -234,17 +229,12 @@ pub(crate) fn with_progress(
         }
         let t = &r.timing_recent;
         pb.set_message(format!(
-            "epoch {} loss {:.4} lr {:.1e} {:.2} samples/s, data {:.0} % of step ({:.0} ms: data {:.0}, fwd {:.0}, bwd {:.0}, opt {:.0})",
+            "epoch {} loss {:.4} lr {:.1e} {:.2} samples/s, step {}",
             r.epoch,
             r.loss,
             r.lr,
             r.samples_per_s,
-            100.0 * t.data_share(),
-            1e3 * t.total_s(),
-            1e3 * t.data_s,
-            1e3 * t.forward_s,
-            1e3 * t.backward_s,
-            1e3 * t.optimiser_s
+            t.describe()
         ));
         // Judged once the window is full: the first steps also wait for the loader to start.
         if !hinted && r.step >= fd_train::run::TIMING_WINDOW as u64 && t.is_data_bound() {

@@ -67,6 +67,18 @@ impl StepTiming {
         self.data_share() > DATA_BOUND_SHARE
     }
 
+    /// `"123 ms: data 42 %, forward 30 ms, backward 40 ms, optimiser 2 ms"`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{:.0} ms: data {:.0} %, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms",
+            1e3 * self.total_s(),
+            100.0 * self.data_share(),
+            1e3 * self.forward_s,
+            1e3 * self.backward_s,
+            1e3 * self.optimiser_s
+        )
+    }
+
     fn add(&mut self, o: &StepTiming) {
         self.data_s += o.data_s;
         self.forward_s += o.forward_s;
