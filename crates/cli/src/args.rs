@@ -465,6 +465,13 @@ pub struct RunFlags {
     /// Keep only the newest N checkpoints (0 = all; default 3).
     #[arg(long)]
     pub keep_checkpoints: Option<usize>,
+    /// Data-loading worker threads (default: one per core).
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Memory cap of the cache of resized frames and LiDAR maps, MiB (0 = off; default 2048).
+    /// With room for the whole training set, every epoch after the first reads no file.
+    #[arg(long)]
+    pub cache_mib: Option<usize>,
     /// Validation GT.
     #[arg(long, value_enum)]
     pub val_gt: Option<GtSourceArg>,
@@ -507,13 +514,6 @@ pub struct TrainArgs {
     /// torchvision ImageNet ResNet `.pth` to initialise the encoders from.
     #[arg(long)]
     pub imagenet: Option<PathBuf>,
-    /// Data-loading worker threads (default: one per core).
-    #[arg(long)]
-    pub workers: Option<usize>,
-    /// Memory cap of the cache of resized frames and LiDAR maps, MiB (0 = off; default 2048).
-    /// With room for the whole training set, every epoch after the first reads no file.
-    #[arg(long)]
-    pub cache_mib: Option<usize>,
     /// Seed of weights, data order and augmentation.
     #[arg(long)]
     pub seed: Option<u64>,

@@ -88,6 +88,12 @@ pub(crate) fn apply_run_flags(cfg: &mut RunCommon, out_dir: &mut PathBuf, f: &Ru
     if let Some(v) = f.keep_checkpoints {
         cfg.keep_checkpoints = v;
     }
+    if let Some(v) = f.workers {
+        cfg.data.workers = v;
+    }
+    if let Some(v) = f.cache_mib {
+        cfg.data.cache_mib = v;
+    }
     if let Some(v) = f.val_gt {
         cfg.val_gt = gt_source(v);
     }
@@ -131,12 +137,6 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
     }
     if let Some(v) = &args.imagenet {
         cfg.model.imagenet = Some(v.clone());
-    }
-    if let Some(v) = args.workers {
-        cfg.common.data.workers = v;
-    }
-    if let Some(v) = args.cache_mib {
-        cfg.common.data.cache_mib = v;
     }
     if let Some(v) = args.seed {
         cfg.common.seed = v;
