@@ -18,6 +18,7 @@ use criterion::Criterion;
 use fd_nn::nets::DepthInput;
 use fd_nn::refine::{refine_maps, RatioWindow};
 use fd_nn::{Architecture, FusionModel, Intrinsics, IntrinsicsTensors, ModelInput, ModelOutput};
+use fd_testutil::bench::load_average;
 use tch::{Device, Kind, Tensor};
 
 const H: i64 = 192;
@@ -186,12 +187,6 @@ fn torch_timings(threads: i32) -> Option<TorchTimings> {
 /// Element-wise (min of mins, min of medians) over rounds.
 fn best(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     (a.0.min(b.0), a.1.min(b.1))
-}
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
 }
 
 fn compare(s: &Setup) {

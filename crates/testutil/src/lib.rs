@@ -6,6 +6,7 @@
 //! would hide a broken parity check.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod spread;
 
 use std::collections::HashMap;

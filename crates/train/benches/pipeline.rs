@@ -19,6 +19,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use fd_kitti::{ImageExt, ImagePolicy, KittiRaw};
+use fd_testutil::bench::{load_average, peak_rss_mib};
 use fd_train::data::{epoch_batches, epoch_order, DataConfig, Loader, TrainDataset, TrainSample};
 
 /// The allocator the `fusiondepth` binary uses (see its main.rs).
@@ -30,24 +31,6 @@ fn env_usize(name: &str, default: usize) -> usize {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
-}
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
-/// Peak resident set size of this process, MiB (Linux `VmHWM`).
-fn peak_rss_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
 /// Adds camera noise to every `.png` of the drive's camera folders (uniform in ±`noise` levels,

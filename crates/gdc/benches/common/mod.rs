@@ -407,13 +407,6 @@ pub fn held_out_scores(depth_m: &DepthMap, truth: &DepthMap, band: &[bool]) -> (
     (abs_rel / n as f64, (sq / n as f64).sqrt(), n)
 }
 
-/// The load averages of the machine (1, 5, 15 min, from `/proc/loadavg`), to state with timings.
-pub fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
-}
-
 /// The median (the upper one of an even count).
 pub fn median<T: PartialOrd + Copy>(mut v: Vec<T>) -> T {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
@@ -434,3 +427,5 @@ pub fn corrected_difference(a: &GdcOutput, b: &GdcOutput) -> (f64, f64) {
     let max = diffs.iter().fold(0.0f64, |m, &d| m.max(d));
     (max, diffs.iter().sum::<f64>() / diffs.len().max(1) as f64)
 }
+
+pub use fd_testutil::bench::load_average;
