@@ -11,6 +11,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -24,7 +25,7 @@ use fd_kitti::{FrameRef, KittiRaw};
 
 use crate::augment::jitter_in_place;
 use crate::cache::{CachedFrame, FrameCache};
-use crate::resize::{flip_rgb_in_place, PixelRect, RgbResizer};
+use crate::resize::{PixelRect, RgbResizer};
 use crate::{CacheStats, DataConfig, DataError, LidarInput, PerFrame, PerScale};
 
 /// One sample as CHW f32 planes, owned (what [`TrainDataset::sample`] returns).
@@ -177,8 +178,10 @@ pub struct SampleScratch {
     resizer: RgbResizer,
     pdr_builder: PdrBuilder,
     pdr: Pdr,
-    rgb: Vec<u8>,
-    levels: [Vec<u8>; 4],
+    /// The frame at the network size, flipped when the sample is.
+    rgb: RgbImage,
+    /// Frame 0 at scales 1, 2, 3.
+    levels: [Vec<u8>; 3],
 }
 
 /// Where a sample's LiDAR input and geometry come from.
@@ -384,7 +387,7 @@ impl TrainDataset {
             resizer: RgbResizer::new(),
             pdr_builder: PdrBuilder::new(self.cfg.pdr_mode, window)?,
             pdr: Pdr::zeros(self.cfg.net_size()),
-            rgb: Vec::new(),
+            rgb: RgbImage::new(self.cfg.input_hw[1] as u32, self.cfg.input_hw[0] as u32),
             levels: Default::default(),
         })
     }
@@ -451,18 +454,16 @@ impl TrainDataset {
             let frame = self
                 .cache
                 .get_or_load(f, index, || self.load_frame(index, f, &mut scratch.resizer))?;
-            scratch.rgb.clear();
-            scratch.rgb.extend_from_slice(&frame.rgb);
+            scratch.rgb.copy_from_slice(&frame.rgb);
             if flipped {
-                flip_rgb_in_place(&mut scratch.rgb, net);
+                image::imageops::flip_horizontal_in_place(&mut scratch.rgb);
             }
             planar_from_rgb(&scratch.rgb, color);
-            let map = if flipped {
-                frame.lidar.flipped_lr()
+            let div100 = if flipped {
+                frame.lidar.flipped_lr().to_depth_map_div100()
             } else {
-                frame.lidar.clone()
+                frame.lidar.to_depth_map_div100()
             };
-            let div100 = map.to_depth_map_div100();
             scratch.pdr_builder.build_into(&div100, &mut scratch.pdr);
             let hw = net.area();
             pdr[..hw].copy_from_slice(scratch.pdr.depth_div100.as_slice());
@@ -508,14 +509,19 @@ impl TrainDataset {
     ) {
         let [h, w] = self.cfg.input_hw;
         levels_out[0].copy_from_slice(scale0);
-        scratch.levels[0].clone_from(&scratch.rgb);
+        let SampleScratch {
+            resizer,
+            rgb,
+            levels,
+            ..
+        } = scratch;
         for s in 1..4 {
-            let (done, rest) = scratch.levels.split_at_mut(s);
-            let src = &done[s - 1];
+            let (above, rest) = levels.split_at_mut(s - 1);
+            let src: &[u8] = if s == 1 { rgb } else { &above[s - 2] };
             let dst = &mut rest[0];
             let size = ImageSize::new(w >> s, h >> s);
             dst.resize(3 * size.area(), 0);
-            scratch.resizer.resize(
+            resizer.resize(
                 src,
                 ImageSize::new(w >> (s - 1), h >> (s - 1)),
                 None,

@@ -101,35 +101,9 @@ impl RgbResizer {
     }
 }
 
-/// Mirrors interleaved RGB rows left-right in place.
-pub fn flip_rgb_in_place(rgb: &mut [u8], size: ImageSize) {
-    let w = size.width;
-    for row in rgb.chunks_exact_mut(3 * w) {
-        let (mut a, mut b) = (0, w.saturating_sub(1));
-        while a < b {
-            for c in 0..3 {
-                row.swap(3 * a + c, 3 * b + c);
-            }
-            a += 1;
-            b -= 1;
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn flip_mirrors_each_row() {
-        let size = ImageSize::new(3, 2);
-        let mut rgb: Vec<u8> = (0..18).collect();
-        flip_rgb_in_place(&mut rgb, size);
-        assert_eq!(
-            rgb,
-            vec![6, 7, 8, 3, 4, 5, 0, 1, 2, 15, 16, 17, 12, 13, 14, 9, 10, 11]
-        );
-    }
 
     #[test]
     fn a_constant_image_stays_constant_and_a_crop_takes_its_rectangle() {
