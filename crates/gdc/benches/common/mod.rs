@@ -428,4 +428,6 @@ pub fn corrected_difference(a: &GdcOutput, b: &GdcOutput) -> (f64, f64) {
     (max, diffs.iter().sum::<f64>() / diffs.len().max(1) as f64)
 }
 
+// Not every file that includes this module prints the load (the tests do not).
+#[allow(unused_imports)]
 pub use fd_testutil::bench::load_average;
