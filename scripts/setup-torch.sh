@@ -2,6 +2,7 @@
 # Installs the PyTorch wheel that fd-nn (tch 0.24) links against into the git-ignored project venv
 # `.venv-torch`, and points the stable link `.venv-torch/libtorch` at its `site-packages/torch`.
 # .cargo/config.toml's LIBTORCH names that link, so no environment variable is needed afterwards.
+# Also installs gloo's C++ headers (Debian's libgloo-dev), which fd-dist compiles against.
 # Idempotent: does nothing when torch 2.11.0 is already importable from the venv.
 set -euo pipefail
 
@@ -31,6 +32,23 @@ if [ ! -f "$torch_dir/lib/libtorch_cpu.so" ]; then
     echo "setup-torch: $torch_dir/lib/libtorch_cpu.so not found" >&2
     exit 1
 fi
+# fd-dist compiles a shim over libtorch's c10d, whose ProcessGroupGloo.hpp includes gloo's own
+# headers; the wheel ships gloo's code (inside libtorch_cpu.so) but not its headers.
+gloo_header="${GLOO_INCLUDE_DIR:-/usr/include}/gloo/context.h"
+if [ ! -f "$gloo_header" ]; then
+    echo "setup-torch: installing gloo's headers (Debian package libgloo-dev)"
+    sudo_cmd=""
+    if [ "$(id -u)" != 0 ]; then
+        command -v sudo >/dev/null || { echo "setup-torch: $gloo_header is missing; install libgloo-dev (needs root)" >&2; exit 1; }
+        sudo_cmd="sudo"
+    fi
+    if ! $sudo_cmd apt-get install -y -q libgloo-dev >/dev/null; then
+        $sudo_cmd apt-get update -q >/dev/null
+        $sudo_cmd apt-get install -y -q libgloo-dev >/dev/null
+    fi
+    [ -f "$gloo_header" ] || { echo "setup-torch: $gloo_header still missing after installing libgloo-dev" >&2; exit 1; }
+fi
+
 # A relative link keeps the venv usable if the checkout is moved.
 rel="${torch_dir#"$venv/"}"
 ln -sfn "$rel" "$venv/libtorch"
