@@ -53,6 +53,8 @@ fn asks_for_cuda(args: impl Iterator<Item = String>) -> bool {
 
 fn init_logging(verbose: u8) {
     let default = match verbose {
+        // A data-parallel rank other than 0 says only what went wrong.
+        _ if progress::is_secondary_rank() => "error",
         // The libraries' info lines are once per run (a resume, 16-bit images scaled, the size
         // of a completion training set); per-frame detail stays at debug.
         0 => "warn,fusiondepth=info,fd_kitti=info,fd_train=info",

@@ -15,6 +15,17 @@ pub const PROGRESS_SECS_ENV: &str = "FUSIONDEPTH_PROGRESS_SECS";
 /// Seconds between plain progress lines when the variable is unset.
 const DEFAULT_PROGRESS_SECS: f64 = 30.0;
 
+/// True in a data-parallel rank other than rank 0 (`WORLD_SIZE` > 1 and `RANK` not 0, as
+/// torchrun sets them): such a rank prints errors only, rank 0 speaks for the run.
+pub fn is_secondary_rank() -> bool {
+    let var = |k: &str| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.trim().parse::<u64>().ok())
+    };
+    var("WORLD_SIZE").is_some_and(|w| w > 1) && var("RANK").is_some_and(|r| r != 0)
+}
+
 /// A bar over `len` items labelled `what` (e.g. "frames").
 pub fn bar(len: u64, what: &str) -> Progress {
     Progress::new(
@@ -31,6 +42,8 @@ pub fn bar(len: u64, what: &str) -> Progress {
 pub struct Progress {
     bar: Option<ProgressBar>,
     plain: Mutex<Plain>,
+    /// Nothing is printed (a secondary data-parallel rank).
+    quiet: bool,
 }
 
 /// The state behind the plain lines.
@@ -52,7 +65,8 @@ struct Plain {
 impl Progress {
     /// A bar drawn with the indicatif `template` on a terminal; plain lines start with `what`.
     pub fn new(len: u64, what: &str, template: &str) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
+        let quiet = is_secondary_rank();
+        let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
             let pb = ProgressBar::new(len);
             pb.set_style(
                 ProgressStyle::with_template(template)
@@ -74,6 +88,7 @@ impl Progress {
                 printed_pos: None,
                 every: plain_interval(),
             }),
+            quiet,
         }
     }
 
@@ -83,7 +98,7 @@ impl Progress {
             return;
         };
         f(&mut p);
-        if self.bar.is_none() && p.last_line.is_none_or(|t| t.elapsed() >= p.every) {
+        if !self.quiet && self.bar.is_none() && p.last_line.is_none_or(|t| t.elapsed() >= p.every) {
             eprintln!("{}", p.line());
             p.last_line = Some(Instant::now());
             p.printed_pos = Some(p.pos);
@@ -144,7 +159,8 @@ impl Progress {
     pub fn println(&self, line: impl AsRef<str>) {
         match &self.bar {
             Some(b) => b.println(line.as_ref()),
-            None => eprintln!("{}", line.as_ref()),
+            None if !self.quiet => eprintln!("{}", line.as_ref()),
+            None => {}
         }
     }
 

@@ -33,7 +33,7 @@ pub use dataset::{
 };
 pub use error::DataError;
 pub use intrinsics::Intrinsics;
-pub use order::{epoch_batches, epoch_order};
+pub use order::{epoch_batches, epoch_order, shard_batches};
 
 /// One value per decoder scale s = 0..3 (resolution H/2^s × W/2^s).
 pub type PerScale<T> = [T; 4];

@@ -52,6 +52,16 @@ impl Adam {
         }
     }
 
+    /// The moment tensors (both, in parameter name order), sharing storage with the optimiser:
+    /// what a data-parallel start copies from rank 0.
+    pub(crate) fn moments(&self) -> Vec<Tensor> {
+        self.exp_avg
+            .values()
+            .chain(self.exp_avg_sq.values())
+            .map(Tensor::shallow_clone)
+            .collect()
+    }
+
     /// The first parameter (by name) holding a NaN or infinite value, if any.
     pub fn first_non_finite(&self) -> Option<&str> {
         tch::no_grad(|| {

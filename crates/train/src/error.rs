@@ -23,6 +23,9 @@ pub enum TrainError {
     /// A training sample (its files, its settings or its buffers).
     #[error(transparent)]
     Data(#[from] fd_data::DataError),
+    /// The ranks of a data-parallel run (their rendezvous, a collective, a divergence).
+    #[error(transparent)]
+    Dist(#[from] fd_dist::DistError),
     /// A file could not be read or written.
     #[error("{}: {cause}", .path.display())]
     Io {

@@ -18,6 +18,7 @@ pub mod stage2;
 
 pub use data::{PerFrame, TrainBatch};
 pub use error::TrainError;
+pub use fd_dist::WorldEnv;
 pub use run::{RunCommon, StepReport, StepTiming, TrainSummary, RUN_CONFIG_FILE};
 pub use stage1::{
     stage1_forward, train, GridConvention, LidarLoss, LossConfig, LossTerms, RunConfig,

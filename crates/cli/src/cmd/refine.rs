@@ -51,6 +51,8 @@ pub fn run(args: RefineArgs) -> Result<()> {
         fd_train::stage2::train_refine(&cfg, progress)
             .with_context(|| format!("stage-2 training into {}", cfg.out_dir.display()))
     })?;
-    super::train::print_summary("trained the RefineNet", &summary);
+    if !crate::progress::is_secondary_rank() {
+        super::train::print_summary("trained the RefineNet", &summary);
+    }
     Ok(())
 }

@@ -196,6 +196,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
         cfg.common.data_dir.display()
     );
     let summary = train_with_progress(&cfg)?;
+    if crate::progress::is_secondary_rank() {
+        return Ok(());
+    }
     print_summary("trained", &summary);
     println!(
         "logs: {0}/log.csv, {0}/val.jsonl, {0}/loss_curve.png",

@@ -8,8 +8,8 @@ pub mod loader;
 pub use batch::TrainBatch;
 pub use fd_data::augment::jitter;
 pub use fd_data::{
-    epoch_batches, epoch_order, normalise_k, CacheStats, DataConfig, JitterConfig, PerFrame,
-    ResizeFilter, SampleBuffers, SampleInfo, SampleLayout, SampleScratch, TrainDataset,
+    epoch_batches, epoch_order, normalise_k, shard_batches, CacheStats, DataConfig, JitterConfig,
+    PerFrame, ResizeFilter, SampleBuffers, SampleInfo, SampleLayout, SampleScratch, TrainDataset,
     TrainSample,
 };
 pub use loader::{build_batch, collate, Loader};

@@ -11,6 +11,7 @@ use fd_kitti::FrameRef;
 
 use crate::data::DataConfig;
 use crate::eval::GtSource;
+use crate::run::replicas::Replicas;
 use crate::settings::{check_data, invalid, positive};
 use crate::TrainError;
 
@@ -123,6 +124,12 @@ pub struct RunCommon {
     /// Keep only the newest this many checkpoints (0 = all). Each holds the networks and the
     /// Adam moments: about 0.5 GB for ResNet-18 stage 1.
     pub keep_checkpoints: usize,
+    /// Data-parallel runs (`WORLD_SIZE` > 1): a collective that has not completed after this
+    /// many seconds fails the run, naming the ranks that stopped or hung (c10d's default 1800).
+    pub dist_timeout_s: u64,
+    /// Data-parallel runs: compare the ranks' weight checksums every this many steps (0 =
+    /// never); a difference stops the run with an error naming the step.
+    pub replica_check_every: u64,
 }
 
 impl Default for RunCommon {
@@ -142,6 +149,8 @@ impl Default for RunCommon {
             resume: false,
             torch_threads: 0,
             keep_checkpoints: 3,
+            dist_timeout_s: 1800,
+            replica_check_every: 100,
         }
     }
 }
@@ -149,6 +158,9 @@ impl Default for RunCommon {
 impl RunCommon {
     /// Checks the optimiser and data numbers (finite, in range); the error names the config key.
     pub fn validate(&self) -> Result<(), TrainError> {
+        if self.dist_timeout_s == 0 {
+            return Err(invalid("dist_timeout_s", 0, "must be at least 1 second"));
+        }
         check_optim(&self.optim)?;
         check_data(&self.data)
     }
@@ -162,13 +174,51 @@ impl RunCommon {
         )
     }
 
-    /// The device of the run, with libtorch's thread count set when one is configured.
-    pub(crate) fn start_device(&self) -> Result<tch::Device, TrainError> {
-        let device = fd_nn::parse_device(&self.device)?;
+    /// The device of the run, with libtorch's thread count set when one is configured. A
+    /// data-parallel rank asked for `cuda` takes `cuda:LOCAL_RANK`, as torchrun scripts do.
+    pub(crate) fn start_device(
+        &self,
+        world: &fd_dist::WorldEnv,
+    ) -> Result<tch::Device, TrainError> {
+        let device = if world.is_distributed() && self.device.trim() == "cuda" {
+            fd_nn::parse_device(&format!("cuda:{}", world.local_rank))?
+        } else {
+            fd_nn::parse_device(&self.device)?
+        };
         if self.torch_threads > 0 {
             tch::set_num_threads(self.torch_threads as i32);
         }
         Ok(device)
+    }
+}
+
+impl RunCommon {
+    /// The output folder's lock, taken by the one process that writes there (rank 0 of a
+    /// data-parallel run); a second run into the same folder is refused.
+    pub(crate) fn lock_out_dir(
+        &self,
+        world: &fd_dist::WorldEnv,
+        out_dir: &Path,
+    ) -> Result<Option<fd_kitti::lock::FolderLock>, TrainError> {
+        if !world.is_primary() {
+            return Ok(None);
+        }
+        Ok(Some(fd_kitti::lock::FolderLock::acquire(out_dir)?))
+    }
+
+    /// The other ranks of a data-parallel run (None with one rank), over the trained networks'
+    /// `variables` (those that require gradients are averaged, the others are rank 0's).
+    pub(crate) fn join_replicas(
+        &self,
+        world: &fd_dist::WorldEnv,
+        variables: &std::collections::BTreeMap<String, tch::Tensor>,
+    ) -> Result<Option<Replicas>, TrainError> {
+        Replicas::join(
+            world,
+            variables,
+            std::time::Duration::from_secs(self.dist_timeout_s),
+            self.replica_check_every,
+        )
     }
 }
 

@@ -8,7 +8,7 @@ use crate::run::steps::StepTiming;
 use crate::TrainError;
 
 /// The CSV loss log (`log.csv`: step, epoch, lr, total, the named terms, then where the step's
-/// time went: data_ms, forward_ms, backward_ms, optimiser_ms) and the loss curve. Rows are appended as they are written, so a long run does not rewrite its whole log;
+/// time went: data_ms, forward_ms, backward_ms, optimiser_ms, comm_ms) and the loss curve. Rows are appended as they are written, so a long run does not rewrite its whole log;
 /// on resume the file is rewritten once without the rows past the resumed step (those steps are
 /// redone), and a last line cut off by a crash is dropped.
 #[derive(Debug)]
@@ -18,13 +18,24 @@ pub(crate) struct LossLog {
     curve: Vec<(u64, f64)>,
     /// Rows already in the file (a header counts as a row).
     written: usize,
-    /// Whether the header has the timing columns (a log begun by an older version lacks them,
-    /// and its rows go on without them).
-    timing_columns: bool,
+    /// Which timing columns the header has (a log begun by an older version has fewer, and its
+    /// rows go on with those).
+    timing_columns: TimingColumns,
 }
 
 /// The timing columns at the end of each row.
-const TIMING_HEADER: &str = "data_ms,forward_ms,backward_ms,optimiser_ms";
+const TIMING_HEADER: &str = "data_ms,forward_ms,backward_ms,optimiser_ms,comm_ms";
+
+/// The timing columns of logs begun before the collectives were timed.
+const TIMING_HEADER_WITHOUT_COMM: &str = "data_ms,forward_ms,backward_ms,optimiser_ms";
+
+/// Timing columns of a log, by the version that began it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TimingColumns {
+    None,
+    WithoutComm,
+    All,
+}
 
 impl LossLog {
     /// Reads `out_dir/log.csv` if there is one, keeping the rows up to `step`.
@@ -56,7 +67,12 @@ impl LossLog {
                 Some((s, it.next()?.parse().ok()?))
             })
             .collect();
-        let timing_columns = rows.first().is_none_or(|h| h.ends_with(TIMING_HEADER));
+        let timing_columns = match rows.first() {
+            None => TimingColumns::All,
+            Some(h) if h.ends_with(TIMING_HEADER) => TimingColumns::All,
+            Some(h) if h.ends_with(TIMING_HEADER_WITHOUT_COMM) => TimingColumns::WithoutComm,
+            Some(_) => TimingColumns::None,
+        };
         Ok(Self {
             path,
             written: rows.len(),
@@ -85,14 +101,14 @@ impl LossLog {
             header.push(',');
             header.push_str(TIMING_HEADER);
             self.rows.push(header);
-            self.timing_columns = true;
+            self.timing_columns = TimingColumns::All;
         }
         let mut row = format!("{step},{epoch},{lr:e},{loss}");
         for (_, v) in terms.iter().skip(1) {
             row.push_str(&format!(",{v}"));
         }
-        if self.timing_columns {
-            let ms = |s: f64| s * 1e3;
+        let ms = |s: f64| s * 1e3;
+        if self.timing_columns != TimingColumns::None {
             row.push_str(&format!(
                 ",{:.2},{:.2},{:.2},{:.2}",
                 ms(timing.data_s),
@@ -100,6 +116,9 @@ impl LossLog {
                 ms(timing.backward_s),
                 ms(timing.optimiser_s)
             ));
+        }
+        if self.timing_columns == TimingColumns::All {
+            row.push_str(&format!(",{:.2}", ms(timing.comm_s)));
         }
         self.rows.push(row);
         self.curve.push((step, loss));
@@ -170,6 +189,7 @@ mod tests {
             forward_s: 0.02,
             backward_s: 0.03,
             optimiser_s: 0.001,
+            comm_s: 0.0025,
         };
         let mut log = LossLog::open(dir.path(), 0).unwrap();
         for step in 1..=3 {
@@ -181,7 +201,7 @@ mod tests {
         assert_eq!(text.lines().count(), 4, "{text}");
         assert!(
             text.starts_with(
-                "step,epoch,lr,total,smooth/0,data_ms,forward_ms,backward_ms,optimiser_ms\n1,0,"
+                "step,epoch,lr,total,smooth/0,data_ms,forward_ms,backward_ms,optimiser_ms,comm_ms\n1,0,"
             ),
             "{text}"
         );
@@ -189,7 +209,7 @@ mod tests {
             text.lines()
                 .nth(1)
                 .unwrap()
-                .ends_with(",4.00,20.00,30.00,1.00"),
+                .ends_with(",4.00,20.00,30.00,1.00,2.50"),
             "{text}"
         );
         // A crash in the middle of appending step 4's row, then a resume from step 2.

@@ -10,6 +10,7 @@ pub mod checkpoint;
 pub mod common;
 pub(crate) mod log;
 pub mod plot;
+pub(crate) mod replicas;
 pub mod state;
 pub mod steps;
 

@@ -21,6 +21,10 @@ pub struct RunState<C> {
     pub batch_in_epoch: u64,
     /// Adam's bias-correction counter.
     pub adam_steps: u64,
+    /// Data-parallel ranks the steps were taken with (`batch_in_epoch` counts one rank's
+    /// batches); states written before data-parallel runs existed had one.
+    #[serde(default = "one_rank")]
+    pub world_size: u64,
     /// The config of the run.
     pub config: C,
 }
@@ -33,6 +37,7 @@ impl<C: Clone + DeserializeOwned> RunState<C> {
             epoch: 0,
             batch_in_epoch: 0,
             adam_steps: 0,
+            world_size: 1,
             config: config.clone(),
         }
     }
@@ -45,6 +50,11 @@ impl<C: Clone + DeserializeOwned> RunState<C> {
         self.epoch = old.epoch;
         self.batch_in_epoch = old.batch_in_epoch;
         self.adam_steps = old.adam_steps;
+        self.world_size = old.world_size;
         Ok(())
     }
+}
+
+fn one_rank() -> u64 {
+    1
 }

@@ -13,11 +13,12 @@ use serde::Serialize;
 use tch::Tensor;
 
 use crate::adam::Adam;
-use crate::data::{epoch_batches, Loader};
+use crate::data::{shard_batches, Loader};
 use crate::eval::EvalSummary;
 use crate::run::checkpoint::write_file_atomic;
 use crate::run::common::{OptimConfig, Schedule};
 use crate::run::log::{append_line, LossLog};
+use crate::run::replicas::Replicas;
 use crate::run::state::RunState;
 use crate::TrainError;
 
@@ -40,6 +41,9 @@ pub struct StepTiming {
     pub backward_s: f64,
     /// The optimiser update.
     pub optimiser_s: f64,
+    /// Data-parallel runs: the collectives (BatchNorm buffers from rank 0, the gradient
+    /// all-reduce, the mean of the losses), including waiting for the slowest rank.
+    pub comm_s: f64,
 }
 
 /// Share of the step spent waiting for data above which the progress says the run is
@@ -49,7 +53,7 @@ pub const DATA_BOUND_SHARE: f64 = 0.3;
 impl StepTiming {
     /// The whole step.
     pub fn total_s(&self) -> f64 {
-        self.data_s + self.forward_s + self.backward_s + self.optimiser_s
+        self.data_s + self.forward_s + self.backward_s + self.optimiser_s + self.comm_s
     }
 
     /// Waiting for data over the whole step (0 for an empty timing).
@@ -67,10 +71,16 @@ impl StepTiming {
         self.data_share() > DATA_BOUND_SHARE
     }
 
-    /// `"123 ms: data 42 %, forward 30 ms, backward 40 ms, optimiser 2 ms"`.
+    /// `"123 ms: data 42 %, forward 30 ms, backward 40 ms, optimiser 2 ms"`, with `", comm 9 ms"`
+    /// when the run is data-parallel.
     pub fn describe(&self) -> String {
+        let comm = if self.comm_s > 0.0 {
+            format!(", comm {:.0} ms", 1e3 * self.comm_s)
+        } else {
+            String::new()
+        };
         format!(
-            "{:.0} ms: data {:.0} %, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms",
+            "{:.0} ms: data {:.0} %, forward {:.0} ms, backward {:.0} ms, optimiser {:.0} ms{comm}",
             1e3 * self.total_s(),
             100.0 * self.data_share(),
             1e3 * self.forward_s,
@@ -84,6 +94,7 @@ impl StepTiming {
         self.forward_s += o.forward_s;
         self.backward_s += o.backward_s;
         self.optimiser_s += o.optimiser_s;
+        self.comm_s += o.comm_s;
     }
 
     fn scaled(&self, k: f64) -> StepTiming {
@@ -92,6 +103,7 @@ impl StepTiming {
             forward_s: self.forward_s * k,
             backward_s: self.backward_s * k,
             optimiser_s: self.optimiser_s * k,
+            comm_s: self.comm_s * k,
         }
     }
 }
@@ -161,14 +173,18 @@ pub(crate) struct LoopSettings<'a> {
     pub out_dir: &'a Path,
     /// Seed of the batch order and the per-step torch seed.
     pub seed: u64,
-    /// Samples per step.
+    /// Samples per step and rank.
     pub batch_size: usize,
+    /// This process's data-parallel rank.
+    pub rank: usize,
+    /// Data-parallel ranks (each takes its own shard of every epoch).
+    pub world_size: usize,
     /// Samples in the dataset.
     pub dataset_len: usize,
-    /// Whole batches per epoch.
+    /// Whole batches per epoch (of one rank's shard).
     pub per_epoch: u64,
-    /// Steps of the whole run.
-    pub total_steps: u64,
+    /// The step limit of the run (`optim.max_steps`).
+    pub max_steps: Option<u64>,
     /// Epochs and learning rates.
     pub schedule: Schedule,
     /// Validate every this many steps (0 = at epoch ends only).
@@ -178,8 +194,9 @@ pub(crate) struct LoopSettings<'a> {
 }
 
 impl<'a> LoopSettings<'a> {
-    /// The settings of a run over `dataset_len` samples with `optim`'s batch size, schedule and
-    /// step limit. Fails when the samples do not fill one batch (`samples` names them).
+    /// The settings of a run over `dataset_len` samples with `optim`'s batch size (per rank),
+    /// schedule and step limit, for rank `world.rank` of `world.world_size`. Fails when the
+    /// samples do not fill one batch per rank (`samples` names them).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         out_dir: &'a Path,
@@ -189,27 +206,47 @@ impl<'a> LoopSettings<'a> {
         samples: &str,
         val_every: u64,
         checkpoint_every: u64,
+        world: &fd_dist::WorldEnv,
     ) -> Result<Self, TrainError> {
         let schedule = optim.schedule();
-        let per_epoch = (dataset_len / optim.batch_size.max(1)) as u64;
+        let world_size = world.world_size.max(1);
+        let per_epoch = (dataset_len / world_size / optim.batch_size.max(1)) as u64;
         if per_epoch == 0 {
+            let ranks = if world_size > 1 {
+                format!(" on each of {world_size} ranks")
+            } else {
+                String::new()
+            };
             return Err(TrainError::Config(format!(
-                "the training split has {dataset_len} {samples}, fewer than one batch of {}",
+                "the training split has {dataset_len} {samples}, fewer than one batch of {}{ranks}",
                 optim.batch_size
             )));
         }
-        let total_steps = (per_epoch * schedule.epochs).min(optim.max_steps.unwrap_or(u64::MAX));
         Ok(Self {
             out_dir,
             seed,
             batch_size: optim.batch_size,
+            rank: world.rank,
+            world_size,
             dataset_len,
             per_epoch,
-            total_steps,
+            max_steps: optim.max_steps,
             schedule,
             val_every,
             checkpoint_every,
         })
+    }
+
+    /// The step at which a run that stands at `state` ends: the rest of the schedule's epochs
+    /// at this world size, capped by the step limit.
+    pub fn total_steps_from<C>(&self, state: &RunState<C>) -> u64 {
+        let left_in_schedule = self
+            .schedule
+            .epochs
+            .saturating_sub(state.epoch)
+            .saturating_mul(self.per_epoch)
+            .saturating_sub(state.batch_in_epoch.min(self.per_epoch));
+        (state.step + left_in_schedule).min(self.max_steps.unwrap_or(u64::MAX))
     }
 }
 
@@ -247,39 +284,62 @@ pub(crate) trait StepStage<C> {
     fn device(&self) -> tch::Device;
 }
 
-/// Runs the steps from `state` to `settings.total_steps` (see the module docs). `progress` may
+/// Runs the steps from `state` to the end of the schedule (see the module docs). `progress` may
 /// stop the run with `ControlFlow::Break`; nothing more is written then, as after a crash.
+///
+/// With `replicas` (a data-parallel run) every rank runs this loop on its own shard: rank 0's
+/// weights, optimiser state and counters are copied to the others first, gradients are averaged
+/// after each backward, the logged losses are the ranks' mean, and only rank 0 writes the
+/// configuration, the log, validation results and checkpoints. A stop asked for on any rank
+/// stops every rank after the same step.
 pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     settings: &LoopSettings<'_>,
     stage: &mut S,
     opt: &mut Adam,
     state: &mut RunState<C>,
     mut last_checkpoint: Option<PathBuf>,
+    replicas: Option<&Replicas>,
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
     let lp = settings;
-    let config_json = serde_json::to_vec_pretty(&state.config)
-        .map_err(|e| TrainError::json("run configuration", e))?;
-    write_file_atomic(&lp.out_dir.join(RUN_CONFIG_FILE), &config_json)?;
-    let mut log = LossLog::open(lp.out_dir, state.step)?;
+    let primary = lp.rank == 0;
+    if let Some(r) = replicas {
+        r.sync_start(opt, state, lp.batch_size)?;
+    }
+    state.world_size = lp.world_size as u64;
+    let total_steps = lp.total_steps_from(state);
+    let mut log = None;
+    if primary {
+        let config_json = serde_json::to_vec_pretty(&state.config)
+            .map_err(|e| TrainError::json("run configuration", e))?;
+        write_file_atomic(&lp.out_dir.join(RUN_CONFIG_FILE), &config_json)?;
+        log = Some(LossLog::open(lp.out_dir, state.step)?);
+    }
     let mut log_written: Option<Instant> = None;
     let start_step = state.step;
     let started = Instant::now();
     let mut last_val = None;
     let mut stopped = false;
-    let bs = lp.batch_size as f64;
+    // Samples per step over every rank.
+    let bs = (lp.batch_size * lp.world_size) as f64;
     let device = stage.device();
     let mut recent: std::collections::VecDeque<StepTiming> = Default::default();
     let mut timing_sum = StepTiming::default();
 
-    'epochs: while state.step < lp.total_steps && state.epoch < lp.schedule.epochs {
+    'epochs: while state.step < total_steps && state.epoch < lp.schedule.epochs {
         let lr = lp.schedule.lr_at(state.epoch);
         opt.lr = lr;
-        let batches: Vec<Vec<usize>> =
-            epoch_batches(lp.dataset_len, lp.batch_size, lp.seed, state.epoch)
-                .into_iter()
-                .skip(state.batch_in_epoch as usize)
-                .collect();
+        let batches: Vec<Vec<usize>> = shard_batches(
+            lp.dataset_len,
+            lp.batch_size,
+            lp.seed,
+            state.epoch,
+            lp.rank,
+            lp.world_size,
+        )
+        .into_iter()
+        .skip(state.batch_in_epoch as usize)
+        .collect();
         let mut loader = stage.loader(batches, state.epoch)?;
         loop {
             let waited = Instant::now();
@@ -291,13 +351,32 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 data_s: waited.elapsed().as_secs_f64(),
                 ..StepTiming::default()
             };
+            if let Some(r) = replicas {
+                timing.comm_s += r.before_step()?.seconds;
+            }
             let forward = Instant::now();
-            // The tie-break noise of the minimum re-projection is drawn per step.
-            tch::manual_seed((lp.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9)) as i64);
+            // The tie-break noise of the minimum re-projection is drawn per step (and per
+            // rank: each rank's batch is its own).
+            let step_seed = lp.seed ^ (state.step + 1).wrapping_mul(0x9E37_79B9);
+            tch::manual_seed(step_seed.wrapping_add((lp.rank as u64) << 40) as i64);
             let terms = stage.losses(batch, state)?;
             // Reading the loss waits for the forward kernels.
-            let loss = terms.total().double_value(&[]);
+            let mut loss = terms.total().double_value(&[]);
             timing.forward_s = forward.elapsed().as_secs_f64();
+            let mut named = terms.named();
+            if let Some(r) = replicas {
+                // The ranks' mean: what the log shows, and a NaN on any rank stops them all.
+                let comm = Instant::now();
+                let values: Vec<f64> = std::iter::once(loss)
+                    .chain(named.iter().map(|(_, v)| *v))
+                    .collect();
+                let mean = r.mean_values(&values)?;
+                loss = mean[0];
+                for ((_, v), m) in named.iter_mut().zip(&mean[1..]) {
+                    *v = *m;
+                }
+                timing.comm_s += comm.elapsed().as_secs_f64();
+            }
             if !loss.is_finite() {
                 return Err(TrainError::NonFiniteLoss {
                     step: state.step + 1,
@@ -310,6 +389,9 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
             terms.total().backward();
             synchronise(device);
             timing.backward_s = backward.elapsed().as_secs_f64();
+            if let Some(r) = replicas {
+                timing.comm_s += r.after_backward()?.seconds;
+            }
             let update = Instant::now();
             opt.step();
             synchronise(device);
@@ -327,12 +409,16 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
             state.step += 1;
             state.batch_in_epoch += 1;
             state.adam_steps = opt.steps;
-            let named = terms.named();
             drop(terms);
-            log.push(state.step, state.epoch, lr, loss, &named, &timing);
+            if let Some(r) = replicas {
+                r.check(state.step)?;
+            }
+            if let Some(log) = log.as_mut() {
+                log.push(state.step, state.epoch, lr, loss, &named, &timing);
+            }
 
             let epoch_done = state.batch_in_epoch >= lp.per_epoch;
-            let finished = state.step >= lp.total_steps;
+            let finished = state.step >= total_steps;
             if epoch_done {
                 state.epoch += 1;
                 state.batch_in_epoch = 0;
@@ -341,7 +427,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 (every > 0 && state.step.is_multiple_of(every)) || epoch_done || finished
             };
             let mut val_report = None;
-            if due(lp.val_every) {
+            if primary && due(lp.val_every) {
                 if let Some(summary) = stage.validate()? {
                     let line = serde_json::json!({"step": state.step, "val": summary});
                     append_line(&lp.out_dir.join("val.jsonl"), &line.to_string())?;
@@ -350,10 +436,12 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 }
             }
             let mut ckpt = None;
-            let checkpoint_due = due(lp.checkpoint_every);
-            if checkpoint_due || log_written.is_none_or(|t| t.elapsed() >= LOG_WRITE_INTERVAL) {
-                log.write()?;
-                log_written = Some(Instant::now());
+            let checkpoint_due = primary && due(lp.checkpoint_every);
+            if let Some(log) = log.as_mut() {
+                if checkpoint_due || log_written.is_none_or(|t| t.elapsed() >= LOG_WRITE_INTERVAL) {
+                    log.write()?;
+                    log_written = Some(Instant::now());
+                }
             }
             if checkpoint_due {
                 if let Some(parameter) = opt.first_non_finite() {
@@ -371,7 +459,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
             let done = (state.step - start_step) as f64;
             let report = StepReport {
                 step: state.step,
-                total_steps: lp.total_steps,
+                total_steps,
                 epoch: state.epoch,
                 lr,
                 loss,
@@ -379,11 +467,15 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 samples_per_s: done * bs / elapsed,
                 timing,
                 timing_recent,
-                eta_s: elapsed / done * (lp.total_steps - state.step) as f64,
+                eta_s: elapsed / done * total_steps.saturating_sub(state.step) as f64,
                 val: val_report,
                 checkpoint: ckpt,
             };
-            if progress(&report).is_break() {
+            let mut stop = progress(&report).is_break();
+            if let Some(r) = replicas {
+                stop = r.any(stop)?;
+            }
+            if stop {
                 stopped = true;
                 break 'epochs;
             }
@@ -393,7 +485,13 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
         }
     }
     if !stopped {
-        log.finish(lp.out_dir)?;
+        if let Some(mut log) = log {
+            log.finish(lp.out_dir)?;
+        }
+    }
+    if let Some(r) = replicas {
+        // Nobody leaves before rank 0 has written the last checkpoint and the log.
+        r.barrier()?;
     }
     let elapsed = started.elapsed().as_secs_f64().max(1e-9);
     Ok(TrainSummary {

@@ -144,14 +144,19 @@ fn val_set(cfg: &RunConfig) -> Result<ValSet, TrainError> {
 
 /// Runs (or resumes) stage-1 training. `progress` is called after every step and may stop the
 /// run with `ControlFlow::Break` (nothing more is written then, as after a crash).
+///
+/// Launched as one of several ranks (`WORLD_SIZE` > 1, as torchrun sets it) the run is
+/// data-parallel: see [`crate::run::steps`]' loop; rank 0 alone holds the folder lock, reads a
+/// checkpoint to resume from and writes.
 pub fn train(
     cfg: &RunConfig,
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
     cfg.validate()?;
-    let device = cfg.common.start_device()?;
+    let world = fd_dist::WorldEnv::from_env()?;
+    let device = cfg.common.start_device(&world)?;
     // Held to the end of the run: a second run into the same folder is refused.
-    let _lock = fd_kitti::lock::FolderLock::acquire(&cfg.out_dir)?;
+    let _lock = cfg.common.lock_out_dir(&world, &cfg.out_dir)?;
     let raw = KittiRaw::new(&cfg.common.data_dir);
     let dataset = Arc::new(match &cfg.completion {
         None => TrainDataset::from_split_file(
@@ -187,6 +192,7 @@ pub fn train(
         "samples",
         cfg.common.val_every,
         cfg.common.checkpoint_every,
+        &world,
     )?;
 
     tch::manual_seed(cfg.common.seed as i64);
@@ -197,8 +203,12 @@ pub fn train(
     let params = trainable(&model.vs);
     let mut opt = Adam::new(params, settings.schedule.lr);
     let mut state = TrainState::new(cfg);
+    let replicas = cfg
+        .common
+        .join_replicas(&world, &model.vs.variables().into_iter().collect())?;
     let mut last_checkpoint = None;
-    if cfg.common.resume {
+    // Other ranks take rank 0's weights, moments and counters when the loop starts.
+    if cfg.common.resume && world.is_primary() {
         if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
             let (loaded, _) = FusionModel::from_checkpoint(&dir, device)?;
             let src = loaded.vs.variables();
@@ -236,6 +246,7 @@ pub fn train(
         &mut opt,
         &mut state,
         last_checkpoint,
+        replicas.as_ref(),
         progress,
     )
 }

@@ -125,9 +125,10 @@ pub fn train_refine(
     progress: &mut dyn FnMut(&StepReport) -> ControlFlow<()>,
 ) -> Result<TrainSummary, TrainError> {
     cfg.validate()?;
-    let device = cfg.common.start_device()?;
+    let world = fd_dist::WorldEnv::from_env()?;
+    let device = cfg.common.start_device(&world)?;
     // Held to the end of the run: a second run into the same folder is refused.
-    let _lock = fd_kitti::lock::FolderLock::acquire(&cfg.out_dir)?;
+    let _lock = cfg.common.lock_out_dir(&world, &cfg.out_dir)?;
     let stage1 = Stage1Model::load(&cfg.stage1_checkpoint, device)?;
     let s1_arch = stage1.model.nets.arch;
     check_refinable(&s1_arch)?;
@@ -151,14 +152,19 @@ pub fn train_refine(
         "samples with a teacher",
         cfg.common.val_every,
         cfg.common.checkpoint_every,
+        &world,
     )?;
 
     let model = initial_refine_model(&stage1, &cfg.loss, cfg.common.seed)?;
     let arch = model.nets.arch;
     drop(stage1.model);
     let mut params = BTreeMap::new();
+    // The RefineNet's variables, buffers included: the frozen stage-1 networks are the same
+    // checkpoint on every rank and never change.
+    let mut refine_vars = BTreeMap::new();
     for (k, v) in model.vs.variables() {
         if is_refine_var(&k) {
+            refine_vars.insert(k.clone(), v.shallow_clone());
             params.insert(k, v);
         } else {
             let _ = v.set_requires_grad(false);
@@ -166,8 +172,10 @@ pub fn train_refine(
     }
     let mut opt = Adam::new(params, settings.schedule.lr);
     let mut state = RefineState::new(cfg);
+    let replicas = cfg.common.join_replicas(&world, &refine_vars)?;
     let mut last_checkpoint = None;
-    if cfg.common.resume {
+    // Other ranks take rank 0's weights, moments and counters when the loop starts.
+    if cfg.common.resume && world.is_primary() {
         if let Some(dir) = latest_checkpoint(&cfg.out_dir) {
             let (loaded, _) = FusionModel::from_checkpoint(&dir, device)?;
             copy_vars(&model, &loaded, &dir, true)?;
@@ -210,6 +218,7 @@ pub fn train_refine(
         &mut opt,
         &mut state,
         last_checkpoint,
+        replicas.as_ref(),
         progress,
     )
 }
