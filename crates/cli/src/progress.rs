@@ -171,7 +171,7 @@ impl Progress {
             return;
         }
         if let Ok(p) = self.plain.lock() {
-            if p.pos > 0 && p.printed_pos != Some(p.pos) {
+            if !self.quiet && p.pos > 0 && p.printed_pos != Some(p.pos) {
                 eprintln!("{}", p.line());
             }
         }
