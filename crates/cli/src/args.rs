@@ -621,6 +621,29 @@ pub struct GdcArgs {
     /// Redo frames whose output exists (default: skip them, so an interrupted run resumes).
     #[arg(long)]
     pub overwrite: bool,
+    /// Which part of the job this process does.
+    #[command(flatten)]
+    pub shard: ShardArgs,
+}
+
+/// Splitting a batch job over processes or machines.
+#[derive(Debug, Clone, Args)]
+pub struct ShardArgs {
+    /// Do part K (from 0) of N: the frames whose position in the list is K modulo N, so N
+    /// processes (a job array) cover the list exactly once, each resumable and with a lock of
+    /// its own. Default: `RANK`/`WORLD_SIZE` when a launcher sets them, else the whole list.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<fd_kitti::Shard>,
+}
+
+impl ShardArgs {
+    /// The part to do: `--shard`, else the launcher's `RANK`/`WORLD_SIZE`, else everything.
+    pub fn resolve(&self) -> Result<fd_kitti::Shard, fd_kitti::KittiError> {
+        match self.shard {
+            Some(s) => Ok(s),
+            None => fd_kitti::Shard::from_env(),
+        }
+    }
 }
 
 /// Camera of a KITTI frame.
@@ -762,6 +785,9 @@ pub struct InferArgs {
     #[arg(long)]
     pub bin: bool,
     /// Frames prepared ahead of the network.
+    /// Which part of the frames this process does.
+    #[command(flatten)]
+    pub shard: ShardArgs,
     #[arg(long, default_value_t = 2)]
     pub prefetch: usize,
 }
@@ -798,6 +824,9 @@ pub struct ExportDetectionArgs {
     /// Output root: `<out>/<split>/depth/%06d.png`, `<out>/<split>/pseudo-lidar_velodyne/%06d.bin`.
     #[arg(long)]
     pub out: PathBuf,
+    /// Which part of the frames this process does.
+    #[command(flatten)]
+    pub shard: ShardArgs,
 }
 
 /// Half of the KITTI object dataset.

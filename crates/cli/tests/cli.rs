@@ -726,6 +726,42 @@ fn gdc_batch_corrects_predictions_resumes_and_reports_bad_frames() {
     assert_eq!(half.size().width, gt(&frames[1]).size().width / 2);
     assert!(out.join("000000.png").is_file());
 
+    // Split over two parts into one folder (as a job array would, each with its own lock),
+    // the split is covered exactly once, with the files of the whole run.
+    let parts = tmp.path().join("gdc_parts");
+    let mut part_args = args.to_vec();
+    part_args[8] = s(&parts);
+    for k in ["1/2", "0/2"] {
+        let mut a = part_args.clone();
+        a.extend(["--shard", k]);
+        let msg = ok(&a);
+        let expect = frames.len() / 2 + usize::from(k == "0/2" && frames.len() % 2 == 1);
+        assert!(
+            msg.contains(&format!("{expect} frames corrected")) && msg.contains("part "),
+            "{k}: {msg}"
+        );
+    }
+    let names = |dir: &std::path::Path| {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.starts_with('.'))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names(&parts), names(&out));
+    for n in names(&out) {
+        assert_eq!(
+            std::fs::read(parts.join(&n)).unwrap(),
+            std::fs::read(out.join(&n)).unwrap(),
+            "{n}"
+        );
+    }
+    let bad = fusiondepth(&[&part_args[..], &["--shard", "2/2"]].concat());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && err.contains("2/2"), "{err}");
+
     // `--lidar-depth velo-x` gives GDC the official teacher's LiDAR map: velodyne x, which on
     // KITTI's calibration lies ≈ 0.27 m beyond camera z (the velodyne sits behind the camera).
     let out_velo = tmp.path().join("gdc_velo_x");

@@ -11,6 +11,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use crate::shard::Shard;
 use crate::KittiError;
 
 /// The lock file's name inside the folder it guards.
@@ -113,8 +114,25 @@ impl FolderLock {
     /// Creates `dir` if needed and takes its lock; fails with [`KittiError::Locked`] naming the
     /// holder when another running process has it.
     pub fn acquire(dir: &Path) -> Result<Self, KittiError> {
+        Self::acquire_file(dir, LOCK_FILE)
+    }
+
+    /// As [`FolderLock::acquire`] for one part of a split job: the parts of one split (K/N for
+    /// every K) write disjoint files, so each takes a lock of its own and they run side by
+    /// side; the whole job ([`Shard::ALL`]) takes the folder's lock.
+    pub fn acquire_shard(dir: &Path, shard: Shard) -> Result<Self, KittiError> {
+        if !shard.is_partial() {
+            return Self::acquire(dir);
+        }
+        Self::acquire_file(
+            dir,
+            &format!(".fusiondepth.shard-{}-of-{}.lock", shard.index, shard.count),
+        )
+    }
+
+    fn acquire_file(dir: &Path, name: &str) -> Result<Self, KittiError> {
         std::fs::create_dir_all(dir).map_err(|e| KittiError::io(dir, e))?;
-        let path = dir.join(LOCK_FILE);
+        let path = dir.join(name);
         let text = LockHolder::current().to_text();
         // A few rounds: each lost race re-reads the winner's lock.
         for _ in 0..4 {

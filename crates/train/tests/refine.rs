@@ -397,6 +397,30 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     .unwrap();
     assert!(t.failed.is_empty(), "{:?}", t.failed);
 
+    // The same teacher in two parts into another folder: every frame once, the same bytes.
+    let parts = s.root.join("teacher_parts");
+    let mut done = 0;
+    for k in [1, 0] {
+        let part_cfg = TeacherConfig {
+            shard: fd_kitti::Shard::new(k, 2).unwrap(),
+            ..cfg.clone()
+        };
+        let p = generate_teacher(&stage1, &raw, &train_frames, &parts, &part_cfg, &mut |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        assert_eq!(p.cached, 0, "part {k} found another part's frames");
+        done += p.generated;
+    }
+    assert_eq!(done, t.generated);
+    for f in &train_frames {
+        assert_eq!(
+            std::fs::read(fd_train::stage2::teacher::teacher_path(&parts, f)).unwrap(),
+            std::fs::read(fd_train::stage2::teacher::teacher_path(&cache, f)).unwrap(),
+            "{f:?}"
+        );
+    }
+
     let base = |out: &str| {
         let mut cfg = refine_config(&s, &cache, out, 5);
         cfg.common.checkpoint_every = 2;

@@ -98,8 +98,10 @@ pub fn run(args: GdcArgs) -> Result<()> {
         anyhow::bail!("give --pred DIR (prediction files) or --model CKPT (stage-1 teacher)");
     };
     let (raw, split) = open_split(&args.split)?;
-    let frames: Vec<FrameRef> = split.frames().cloned().collect();
-    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
+    let shard = args.shard.resolve()?;
+    // Each frame keeps its position in the split: the name of its output file.
+    let frames: Vec<(usize, FrameRef)> = shard.select(split.frames().cloned());
+    let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     let sampler = if args.no_sampling {
         None
     } else {
@@ -115,7 +117,9 @@ pub fn run(args: GdcArgs) -> Result<()> {
     let uncorrected = AtomicUsize::new(0);
     let iterations = AtomicUsize::new(0);
     let started = std::time::Instant::now();
-    let result = for_each_parallel(&frames, "frames", super::frame_label, |i, frame| {
+    let label = |(_, frame): &(usize, FrameRef)| super::frame_label(frame);
+    let result = for_each_parallel(&frames, "frames", label, |_, (i, frame)| {
+        let i = *i;
         let out_npy = indexed_path(&args.out, i, "npy");
         if !args.overwrite && finished(&out_npy) {
             skipped.fetch_add(1, Ordering::Relaxed);
@@ -163,9 +167,14 @@ pub fn run(args: GdcArgs) -> Result<()> {
         uncorrected.into_inner(),
     );
     let failed = frames.len() - skipped - corrected - uncorrected;
+    let part = if shard.is_partial() {
+        format!(" (part {shard} of the split)")
+    } else {
+        String::new()
+    };
     println!(
         "GDC: {corrected} frames corrected, {uncorrected} written uncorrected (nothing to solve), \
-         {failed} failed, {skipped} already done, into {} ({:.2} s; mean {:.1} CG iterations)",
+         {failed} failed, {skipped} already done, into {}{part} ({:.2} s; mean {:.1} CG iterations)",
         args.out.display(),
         started.elapsed().as_secs_f64(),
         iterations.into_inner() as f64 / corrected.max(1) as f64
@@ -188,7 +197,9 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
     if args.threads > 0 {
         tch::set_num_threads(args.threads as i32);
     }
+    let shard = args.shard.resolve()?;
     let cfg = fd_train::stage2::teacher::TeacherConfig {
+        shard,
         gdc: params(args),
         lidar_depth: args.lidar_depth.into(),
         overwrite: args.overwrite,
@@ -199,10 +210,10 @@ fn run_teacher(args: &GdcArgs) -> Result<()> {
             .transpose()?,
         ..Default::default()
     };
-    let total = fd_kitti::split::read_split(&args.split.split)?
-        .frames()
-        .count();
-    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
+    let total = shard
+        .select(fd_kitti::split::read_split(&args.split.split)?.frames())
+        .len();
+    let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     let pb = crate::progress::bar(total as u64, "frames");
     let mut failures = Vec::new();
     let mut progress = |p: &fd_train::stage2::teacher::TeacherProgress| {

@@ -232,7 +232,12 @@ pub fn run(args: InferArgs) -> Result<()> {
     if let Some(root) = &args.completion_root {
         return run_completion(&args, root);
     }
-    let sources = sources(&args)?;
+    let shard = args.shard.resolve()?;
+    let sources: Vec<FrameSource> = shard
+        .select(sources(&args)?)
+        .into_iter()
+        .map(|(_, s)| s)
+        .collect();
     let predictor = predictor(&args.predict)?;
     let mut opts = OutputOptions::none();
     let none_chosen = !(args.png16 || args.npy || args.color || args.ply || args.bin);
@@ -257,7 +262,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         PlyFrameArg::Rect => PointFrame::Rect,
         PlyFrameArg::Camera => PointFrame::Camera,
     };
-    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
+    let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     let writer = FrameWriter::new(&args.out, opts);
     let summary = stream(&predictor, sources, Some(&writer), args.prefetch)?;
     report(&summary, &args.out)
@@ -277,10 +282,12 @@ fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
         "{}: the {set} set has no frames",
         root.display()
     );
+    let shard = args.shard.resolve()?;
+    let frames: Vec<_> = shard.select(frames).into_iter().map(|(_, f)| f).collect();
     // The velodyne_raw maps are the whole scan, already projected: nothing to sub-sample.
     let predictor = predictor_with(&args.predict, BeamMode::AsIs, GdcParams::completion())?;
     warn_if_sampled(&predictor);
-    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
+    let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     // The frames' own (cropped) size; real KITTI frames are all 1216×352.
     let mut sink = CompletionSink::new(SubmissionWriter::new(&args.out).with_size(None), &frames);
     if let Some(dir) = &args.colour_dir {
@@ -292,7 +299,7 @@ fn run_completion(args: &InferArgs, root: &Path) -> Result<()> {
         Some(&sink),
         args.prefetch,
     )?;
-    if set == CompletionSet::Test && summary.failures.is_empty() {
+    if set == CompletionSet::Test && summary.failures.is_empty() && !shard.is_partial() {
         println!(
             "submission: zip the {} PNGs of {} (no folder inside the zip) for the KITTI depth-completion server",
             summary.succeeded,
@@ -349,6 +356,7 @@ pub fn run_detection(args: ExportDetectionArgs) -> Result<()> {
     };
     let obj = KittiObject::new(&args.kitti_object, split);
     let ids = args.ids.as_deref().map(parse_ids).transpose()?;
+    let shard = args.shard.resolve()?;
     let predictor = predictor(&args.predict)?;
     let export = DetectionExport {
         cloud: CloudOptions {
@@ -357,11 +365,21 @@ pub fn run_detection(args: ExportDetectionArgs) -> Result<()> {
         },
         ..DetectionExport::default()
     };
+    // A part of a split job: its share of the listed frames, or of all.
+    let ids = if shard.is_partial() {
+        let all = match ids {
+            Some(ids) => ids,
+            None => obj.frames(export.camera)?,
+        };
+        Some(shard.select(all).into_iter().map(|(_, id)| id).collect())
+    } else {
+        ids
+    };
     let total = match &ids {
         Some(ids) => ids.len(),
         None => obj.frames(export.camera)?.len(),
     };
-    let _lock = fd_kitti::lock::FolderLock::acquire(&args.out)?;
+    let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     let pb = crate::progress::bar(total as u64, "frames");
     let mut progress = |r: &FrameReport| {
         if let Err(e) = &r.outcome {

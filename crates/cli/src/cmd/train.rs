@@ -149,8 +149,17 @@ pub(crate) fn run_config(args: &TrainArgs) -> Result<RunConfig> {
 
 /// Prints what a training run did (`what`: e.g. "trained the RefineNet").
 pub(crate) fn print_summary(what: &str, summary: &TrainSummary) {
+    let ranks = if summary.world_size > 1 {
+        format!(
+            " over {} ranks, {:.1} MB per step and rank through the collectives",
+            summary.world_size,
+            summary.comm_bytes_per_step as f64 / 1e6
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "{what} {} steps ({} in this run, {:.2} samples/s; mean step {}); last checkpoint: {}",
+        "{what} {} steps ({} in this run, {:.2} samples/s{ranks}; mean step {}); last checkpoint: {}",
         summary.steps,
         summary.steps_this_run,
         summary.samples_per_s,

@@ -162,6 +162,11 @@ pub struct TrainSummary {
     pub samples_per_s: f64,
     /// Mean step timing of this call.
     pub timing_mean: StepTiming,
+    /// Data-parallel ranks of the run (1 without a launcher).
+    pub world_size: usize,
+    /// Bytes each rank sent into the collectives per step (gradients, BatchNorm buffers; 0 with
+    /// one rank).
+    pub comm_bytes_per_step: u64,
     /// Whether the callback stopped the run early.
     pub stopped_by_callback: bool,
 }
@@ -325,6 +330,7 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     let device = stage.device();
     let mut recent: std::collections::VecDeque<StepTiming> = Default::default();
     let mut timing_sum = StepTiming::default();
+    let mut comm_bytes: u64 = 0;
 
     'epochs: while state.step < total_steps && state.epoch < lp.schedule.epochs {
         let lr = lp.schedule.lr_at(state.epoch);
@@ -352,7 +358,9 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
                 ..StepTiming::default()
             };
             if let Some(r) = replicas {
-                timing.comm_s += r.before_step()?.seconds;
+                let stats = r.before_step()?;
+                timing.comm_s += stats.seconds;
+                comm_bytes += stats.bytes as u64;
             }
             let forward = Instant::now();
             // The tie-break noise of the minimum re-projection is drawn per step (and per
@@ -390,7 +398,9 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
             synchronise(device);
             timing.backward_s = backward.elapsed().as_secs_f64();
             if let Some(r) = replicas {
-                timing.comm_s += r.after_backward()?.seconds;
+                let stats = r.after_backward()?;
+                timing.comm_s += stats.seconds;
+                comm_bytes += stats.bytes as u64;
             }
             let update = Instant::now();
             opt.step();
@@ -501,6 +511,8 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
         last_val,
         samples_per_s: (state.step - start_step) as f64 * bs / elapsed,
         timing_mean: timing_sum.scaled(1.0 / (state.step - start_step).max(1) as f64),
+        world_size: lp.world_size,
+        comm_bytes_per_step: comm_bytes / (state.step - start_step).max(1),
         stopped_by_callback: stopped,
     })
 }

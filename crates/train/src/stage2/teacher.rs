@@ -91,6 +91,9 @@ pub struct TeacherConfig {
     /// Run GDC on libtorch tensors on this device (`fd_gdc_torch`) instead of the Rust solver
     /// on the CPU (`None`).
     pub gdc_device: Option<tch::Device>,
+    /// The part of the frames this job does (the frames at positions K modulo N); parts of one
+    /// split share the cache folder, each frame's file being its own.
+    pub shard: fd_kitti::Shard,
 }
 
 impl Default for TeacherConfig {
@@ -101,6 +104,7 @@ impl Default for TeacherConfig {
             lidar_depth: DepthKind::CameraZ,
             overwrite: false,
             gdc_device: None,
+            shard: fd_kitti::Shard::ALL,
         }
     }
 }
@@ -386,7 +390,13 @@ pub fn generate_teacher(
     data.validate()?;
     let sampler = BeamSampler::new(data.beams.clone())?;
     let mut summary = TeacherSummary::default();
-    for (i, frame) in frames.iter().enumerate() {
+    let frames: Vec<&FrameRef> = cfg
+        .shard
+        .select(frames)
+        .into_iter()
+        .map(|(_, f)| f)
+        .collect();
+    for (i, &frame) in frames.iter().enumerate() {
         let path = teacher_path(cache_dir, frame);
         let outcome = if path.is_file() && !cfg.overwrite {
             summary.cached += 1;
