@@ -8,7 +8,9 @@
 #   4. prints one table: stage-1 inference at 640x192 (batch 1 and 8) and a stage-1 training
 #      step at 640x192, batch 12 (the official setting);
 #   5. runs the libtorch GDC tests on the device (against the CPU solver and the official
-#      Pseudo-LiDAR++ outputs) and times it against the CPU solver on 375x1242 frames.
+#      Pseudo-LiDAR++ outputs) and times it against the CPU solver on 375x1242 frames;
+#   6. trains 3 data-parallel steps with 2 ranks under torchrun on the device (gloo, the
+#      gradient buckets through the host; NCCL is not bound yet).
 # Usage: bash scripts/gpu-check.sh [cuda:N]
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -60,3 +62,17 @@ cargo test --release -p fd-gdc-torch --test against_cpu -- --test-threads=1 --no
   || { tail -n 40 "$log"; fail "GDC on libtorch failed on $device"; }
 grep -E '^(test |test result)|iterations' "$log" || true
 FD_BENCH_FRAMES=6 cargo bench -p fd-gdc-torch --bench gdc_device --quiet
+
+echo "== data-parallel train: 2 ranks on $device under torchrun (gloo)"
+cargo build --release -p fusiondepth --quiet
+dp="$(mktemp -d)"
+target/release/fusiondepth synth --out "$dp/data" --frames 12 --width 416 --height 128 >/dev/null
+# An explicit index puts both ranks on one GPU; plain `cuda` would give rank r cuda:r.
+dp_device="$device"
+[ "$dp_device" = cuda ] && dp_device=cuda:0
+GLOO_SOCKET_IFNAME=lo .venv-torch/bin/torchrun --no-python --nproc-per-node 2 \
+  --master-addr 127.0.0.1 --master-port 29533 target/release/fusiondepth train \
+  --data "$dp/data" --split "$dp/data/splits/synth/train_files.txt" --out "$dp/run" \
+  --size 384x128 --batch-size 2 --max-steps 3 --device "$dp_device" 2>&1 | grep -E '^(trained|error)' \
+  || fail "data-parallel training failed on $device"
+rm -rf "$dp"
