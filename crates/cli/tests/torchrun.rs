@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use common::*;
+use fd_testutil::ranks::free_port;
 
 /// The torchrun of the project's torch venv (or `$TORCHRUN`).
 fn torchrun() -> PathBuf {
@@ -21,11 +22,6 @@ fn torchrun() -> PathBuf {
         venv.display()
     );
     venv
-}
-
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    listener.local_addr().expect("local address").port()
 }
 
 #[test]

@@ -6,29 +6,20 @@ use std::time::{Duration, Instant};
 
 use fd_dist::data_parallel::{average_gradients, broadcast_tensors, verify_replicas};
 use fd_dist::{Collective, DistError, ProcessGroup, ReduceOp, WorldEnv};
+use fd_testutil::ranks::{as_rank, free_port};
 use tch::{Kind, Tensor};
 
 const CHILD: &str = "FD_DIST_TEST_CHILD";
-
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    listener.local_addr().expect("local address").port()
-}
 
 /// Starts `world` copies of this test binary running only `test`, as ranks 0..world.
 fn spawn_ranks(test: &str, world: usize) -> Vec<std::process::Child> {
     let port = free_port();
     (0..world)
         .map(|rank| {
-            Command::new(std::env::current_exe().expect("test binary path"))
-                .args(["--exact", test, "--nocapture", "--test-threads=1"])
-                .env(CHILD, "1")
-                .env("RANK", rank.to_string())
-                .env("LOCAL_RANK", rank.to_string())
-                .env("WORLD_SIZE", world.to_string())
-                .env("MASTER_ADDR", "127.0.0.1")
-                .env("MASTER_PORT", port.to_string())
-                .env("GLOO_SOCKET_IFNAME", "lo")
+            let mut cmd = Command::new(std::env::current_exe().expect("test binary path"));
+            cmd.args(["--exact", test, "--nocapture", "--test-threads=1"])
+                .env(CHILD, "1");
+            as_rank(&mut cmd, rank, world, port)
                 .spawn()
                 .expect("start a rank")
         })

@@ -7,6 +7,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod ranks;
 pub mod spread;
 
 use std::collections::HashMap;

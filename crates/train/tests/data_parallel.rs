@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use common::synth;
 use fd_kitti::KittiRaw;
 use fd_nn::{Fusion, FusionModel};
+use fd_testutil::ranks::{as_rank, free_port};
 use fd_testutil::spread::MARGIN;
 use fd_train::adam::{trainable, Adam};
 use fd_train::data::{build_batch, shard_batches, TrainDataset};
@@ -34,11 +35,6 @@ const TRAIN_FAILED: i32 = 3;
 const BATCH: usize = 2;
 const STEPS: u64 = 3;
 
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind an ephemeral port");
-    listener.local_addr().expect("local address").port()
-}
-
 /// Runs `test` of this binary as ranks 0..world of a run of `cfg`.
 fn spawn_ranks(test: &str, world: usize, cfg: &RunConfig, mode: &str, dir: &Path) -> Vec<Child> {
     let path = dir.join(format!("{test}.json"));
@@ -46,16 +42,11 @@ fn spawn_ranks(test: &str, world: usize, cfg: &RunConfig, mode: &str, dir: &Path
     let port = free_port();
     (0..world)
         .map(|rank| {
-            Command::new(std::env::current_exe().expect("test binary path"))
-                .args(["--exact", test, "--nocapture", "--test-threads=1"])
+            let mut cmd = Command::new(std::env::current_exe().expect("test binary path"));
+            cmd.args(["--exact", test, "--nocapture", "--test-threads=1"])
                 .env(CHILD_MODE, mode)
-                .env(CHILD_CONFIG, &path)
-                .env("RANK", rank.to_string())
-                .env("LOCAL_RANK", rank.to_string())
-                .env("WORLD_SIZE", world.to_string())
-                .env("MASTER_ADDR", "127.0.0.1")
-                .env("MASTER_PORT", port.to_string())
-                .env("GLOO_SOCKET_IFNAME", "lo")
+                .env(CHILD_CONFIG, &path);
+            as_rank(&mut cmd, rank, world, port)
                 .stdout(std::process::Stdio::piped())
                 .stderr(std::process::Stdio::piped())
                 .spawn()
