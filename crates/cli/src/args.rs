@@ -785,6 +785,10 @@ pub struct InferArgs {
     #[arg(long)]
     pub bin: bool,
     /// Frames prepared ahead of the network.
+    /// Skip frames whose selected outputs all exist already, so an interrupted (or sharded)
+    /// job goes on where it stopped (default: every frame is predicted and written again).
+    #[arg(long)]
+    pub resume: bool,
     /// Which part of the frames this process does.
     #[command(flatten)]
     pub shard: ShardArgs,

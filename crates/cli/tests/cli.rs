@@ -526,6 +526,42 @@ fn infer_with(model: &Path, data: &Path, splits: &Path, tmp: &Path) {
         assert!(out.join(format!("depth_color/{stem}.png")).is_file());
     }
 
+    // Two parts with --resume into one folder: the part whose frames are all there skips
+    // them; a deleted output makes its frame (and only it) be predicted again.
+    let total = npys.len();
+    let gone = &npys[0];
+    std::fs::remove_file(gone).unwrap();
+    let mut resumed = 0;
+    for k in ["0/2", "1/2"] {
+        let msg = ok(&[
+            "infer",
+            "--model",
+            s(model),
+            "--data",
+            s(data),
+            "--split",
+            s(&splits.join("test_files.txt")),
+            "--sample",
+            "--threads",
+            "1",
+            "--png16",
+            "--npy",
+            "--bin",
+            "--color",
+            "--out",
+            s(&out),
+            "--resume",
+            "--shard",
+            k,
+        ]);
+        let skipped = msg.lines().find(|l| l.contains("already done"));
+        if let Some(line) = skipped {
+            resumed += line.split(' ').next().unwrap().parse::<usize>().unwrap();
+        }
+    }
+    assert_eq!(resumed, total - 1, "one frame was missing its .npy");
+    assert!(gone.is_file(), "{} was not written again", gone.display());
+
     // One image + scan with plain intrinsics and an extrinsic file: the same depth as through
     // the KITTI calibration files it was taken from.
     let first = test_frames.frames().next().unwrap().clone();

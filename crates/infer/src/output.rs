@@ -254,6 +254,28 @@ impl FrameWriter {
         self.path(&self.opts.depth_png, name, "png")
     }
 
+    /// Every file the selected outputs of `name` go to.
+    pub fn output_paths(&self, name: &str) -> Vec<PathBuf> {
+        let o = &self.opts;
+        [
+            self.path(&o.depth_png, name, "png"),
+            self.path(&o.depth_npy, name, "npy"),
+            self.path(&o.depth_color, name, "png"),
+            self.path(&o.cloud_ply, name, "ply"),
+            self.path(&o.cloud_bin, name, "bin"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    }
+
+    /// Whether every selected output of `name` exists (a resumed job skips the frame). Files
+    /// are written whole (temp file, then rename), so one that exists is complete.
+    pub fn has_outputs(&self, name: &str) -> bool {
+        let paths = self.output_paths(name);
+        !paths.is_empty() && paths.iter().all(|p| p.is_file())
+    }
+
     /// Where `name`'s velodyne `.bin` goes (when selected).
     pub fn cloud_bin_path(&self, name: &str) -> Option<PathBuf> {
         self.path(&self.opts.cloud_bin, name, "bin")

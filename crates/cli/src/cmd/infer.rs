@@ -264,6 +264,25 @@ pub fn run(args: InferArgs) -> Result<()> {
     };
     let _lock = fd_kitti::lock::FolderLock::acquire_shard(&args.out, shard)?;
     let writer = FrameWriter::new(&args.out, opts);
+    let before = sources.len();
+    let sources: Vec<FrameSource> = if args.resume {
+        sources
+            .into_iter()
+            .filter(|s| !writer.has_outputs(&s.name()))
+            .collect()
+    } else {
+        sources
+    };
+    if sources.len() < before {
+        println!(
+            "{} of {before} frames already done in {}, skipped (--resume)",
+            before - sources.len(),
+            args.out.display()
+        );
+    }
+    if sources.is_empty() {
+        return Ok(());
+    }
     let summary = stream(&predictor, sources, Some(&writer), args.prefetch)?;
     report(&summary, &args.out)
 }
