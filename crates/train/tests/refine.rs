@@ -35,6 +35,26 @@ use tch::Device;
 /// libtorch's RNG is global: runs in parallel test threads would perturb each other's init.
 static TORCH_RNG: Mutex<()> = Mutex::new(());
 
+/// Set in a rank process of the two-rank stage-2 run: the config (JSON) it trains.
+const RANK_CONFIG: &str = "FD_REFINE_DP_CONFIG";
+
+/// In a rank process: trains the config of [`RANK_CONFIG`] and exits (0 on success, 3 with the
+/// error on stderr); returns false in the test process itself.
+fn run_as_rank() -> bool {
+    let Some(path) = std::env::var_os(RANK_CONFIG) else {
+        return false;
+    };
+    let cfg: RefineRunConfig =
+        serde_json::from_slice(&std::fs::read(path).expect("read config")).expect("config");
+    match train_refine(&cfg, &mut |_| ControlFlow::Continue(())) {
+        Ok(_) => std::process::exit(0),
+        Err(e) => {
+            eprintln!("rank error: {e}");
+            std::process::exit(3)
+        }
+    }
+}
+
 fn env_steps(name: &str, default: u64) -> u64 {
     std::env::var(name)
         .ok()
@@ -382,6 +402,9 @@ fn longer_stage2_beats_stage1_on_a_synthetic_drive() {
 
 #[test]
 fn interrupted_stage2_resumes_to_the_same_weights() {
+    if run_as_rank() {
+        return;
+    }
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let s = setup(2);
     let raw = KittiRaw::new(&s.drive.root);
@@ -429,6 +452,54 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     };
     let full = train_refine(&base("full"), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!(full.steps, 5);
+
+    // Two data-parallel ranks of stage 2 (the RefineNet's variables averaged and compared
+    // every step; the frozen stage-1 networks untouched).
+    let mut ddp = base("ddp");
+    ddp.common.optim.batch_size = 1;
+    ddp.common.optim.max_steps = Some(2);
+    ddp.common.replica_check_every = 1;
+    ddp.common.dist_timeout_s = 60;
+    let config = s.root.join("ddp.json");
+    std::fs::write(&config, serde_json::to_vec(&ddp).unwrap()).unwrap();
+    let port = fd_testutil::ranks::free_port();
+    let ranks: Vec<_> = (0..2)
+        .map(|rank| {
+            let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+            cmd.args([
+                "--exact",
+                "interrupted_stage2_resumes_to_the_same_weights",
+                "--test-threads=1",
+            ])
+            .env(RANK_CONFIG, &config)
+            .stderr(std::process::Stdio::piped());
+            fd_testutil::ranks::as_rank(&mut cmd, rank, 2, port)
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for (rank, child) in ranks.into_iter().enumerate() {
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "stage-2 rank {rank}: {err}");
+    }
+    let ckpt = latest_checkpoint(&ddp.out_dir).expect("rank 0's stage-2 checkpoint");
+    let state = std::fs::read_to_string(ckpt.join("train_state.json")).unwrap();
+    assert!(
+        state.contains("\"world_size\": 2") && state.contains("\"step\": 2"),
+        "{state}"
+    );
+    let (two_ranks, _) = FusionModel::from_checkpoint(&ckpt, Device::Cpu).unwrap();
+    let (stage1_model, _) = FusionModel::from_checkpoint(&s.stage1_dir, Device::Cpu).unwrap();
+    let frozen = stage1_model.vs.variables();
+    let mut checked = 0;
+    for (k, v) in two_ranks.vs.variables() {
+        if let Some(s1) = frozen.get(&k) {
+            assert!(v.equal(s1), "stage-1 variable {k} changed in stage 2");
+            checked += 1;
+        }
+    }
+    assert!(checked > 0);
     let kept: Vec<String> = std::fs::read_dir(s.root.join("full/checkpoints"))
         .unwrap()
         .filter_map(|e| e.ok()?.file_name().into_string().ok())
