@@ -97,3 +97,144 @@ fn torchrun_launches_two_ranks_of_train() {
         std::fs::read_to_string(run.join("checkpoints/step_00000002/train_state.json")).unwrap();
     assert!(state.contains("\"world_size\": 2"), "{state}");
 }
+
+/// Processes whose command line mentions `needle` (Linux `/proc`).
+fn processes_mentioning(needle: &str) -> Vec<u32> {
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| String::from_utf8_lossy(&c).contains(needle))
+                .unwrap_or(false)
+        })
+        .collect()
+}
+
+/// Ctrl-C on the launcher ends every rank, and no checkpoint is left half-written.
+#[test]
+fn ctrl_c_on_torchrun_ends_every_rank() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("kitti");
+    let out = fusiondepth(&[
+        "synth",
+        "--out",
+        s(&data),
+        "--frames",
+        "10",
+        "--seed",
+        "4",
+        "--width",
+        "384",
+        "--height",
+        "128",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = tmp.path().join("run-ctrl-c");
+    let port = free_port().to_string();
+    let split = data.join("splits/synth/train_files.txt");
+    let mut launcher = Command::new(torchrun())
+        .args([
+            "--no-python",
+            "--nproc-per-node",
+            "2",
+            "--master-addr",
+            "127.0.0.1",
+            "--master-port",
+            &port,
+            env!("CARGO_BIN_EXE_fusiondepth"),
+            "train",
+            "--data",
+            s(&data),
+            "--split",
+            s(&split),
+            "--out",
+            s(&run),
+            "--size",
+            "192x64",
+            "--fusion",
+            "image-only",
+            "--batch-size",
+            "1",
+            "--max-steps",
+            "10000",
+            "--checkpoint-every",
+            "1",
+            "--threads",
+            "1",
+            "--workers",
+            "1",
+        ])
+        .env("GLOO_SOCKET_IFNAME", "lo")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("run torchrun");
+    // Wait until the ranks train (rank 0 has written a step to the log).
+    let started = std::time::Instant::now();
+    let log = run.join("log.csv");
+    while std::fs::read_to_string(&log).map_or(true, |t| t.lines().count() < 3) {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(120),
+            "the ranks did not start training"
+        );
+        assert!(
+            launcher.try_wait().unwrap().is_none(),
+            "torchrun ended early"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let needle = run.to_string_lossy().into_owned();
+    assert_eq!(
+        processes_mentioning(&needle).len(),
+        3,
+        "torchrun and two ranks"
+    );
+    let sent = Command::new("kill")
+        .args(["-INT", &launcher.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let interrupted = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            interrupted.elapsed() < std::time::Duration::from_secs(60),
+            "torchrun did not end after Ctrl-C"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert!(
+        !status.success(),
+        "an interrupted run must not report success"
+    );
+    // The ranks are gone too.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !processes_mentioning(&needle).is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "ranks outlived torchrun: {:?}",
+            processes_mentioning(&needle)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    for entry in std::fs::read_dir(run.join("checkpoints")).unwrap() {
+        let dir = entry.unwrap().path();
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("step_") {
+            assert!(
+                dir.join("weights.safetensors").is_file() && dir.join("train_state.json").is_file(),
+                "{name} is incomplete"
+            );
+        }
+    }
+}
