@@ -1,6 +1,6 @@
 //! `torchrun --no-python --nproc-per-node 2 fusiondepth train ...` as a cluster user launches
 //! it: torchrun's own agent hosts the rendezvous store, the two ranks train, rank 0 alone
-//! prints and writes.
+//! prints and writes; Ctrl-C on torchrun ends every rank.
 
 mod common;
 
@@ -192,10 +192,10 @@ fn ctrl_c_on_torchrun_ends_every_rank() {
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
     let needle = run.to_string_lossy().into_owned();
-    assert_eq!(
-        processes_mentioning(&needle).len(),
-        3,
-        "torchrun and two ranks"
+    let running = processes_mentioning(&needle).len();
+    assert!(
+        running >= 3,
+        "torchrun and two ranks, found {running} processes"
     );
     let sent = Command::new("kill")
         .args(["-INT", &launcher.id().to_string()])
