@@ -1023,3 +1023,21 @@ fn train_in_depth_completion_mode_on_a_synthetic_layout() {
         "{err}"
     );
 }
+
+#[test]
+fn a_redirected_log_has_no_colour_escapes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_fusiondepth"))
+        .args(["synth", "--out", s(&tmp.path().join("d")), "--frames", "8"])
+        .args(["--width", "128", "--height", "64"])
+        .env("FUSIONDEPTH_LOG", "info")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("INFO"), "no log line to look at: {err}");
+    assert!(
+        !err.contains('\u{1b}'),
+        "colour escapes in a piped log: {err:?}"
+    );
+}
