@@ -149,18 +149,25 @@ pub(crate) fn scan(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<PointCloud> {
             shape_text(&shape)
         )));
     }
-    let points: Vec<VeloPoint> = values
+    let mut points: Vec<VeloPoint> = values
         .chunks_exact(4)
         .map(|p| [p[0], p[1], p[2], p[3]])
         .collect();
-    if let Some(i) = points
-        .iter()
-        .position(|p| p[..3].iter().any(|v| !v.is_finite()))
-    {
-        return Err(value_error(format!(
-            "{name} holds a non-finite coordinate at point {i}: {:?}",
-            points[i]
-        )));
+    // The CLI's rule (and `read_velodyne`'s): points with a NaN or infinite coordinate are
+    // dropped and counted, in a RuntimeWarning.
+    let before = points.len();
+    points.retain(|p| p[..3].iter().all(|v| v.is_finite()));
+    let dropped = before - points.len();
+    if dropped > 0 {
+        if points.is_empty() {
+            return Err(value_error(format!(
+                "{name} has no finite point (all {before} points have a non-finite coordinate)"
+            )));
+        }
+        crate::errors::warn(
+            obj.py(),
+            &format!("{name}: dropped {dropped} of {before} points with non-finite coordinates"),
+        )?;
     }
     Ok(PointCloud::new(points))
 }

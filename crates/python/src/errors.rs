@@ -83,3 +83,11 @@ pub(crate) fn data(e: DataError) -> PyErr {
         _ => PyRuntimeError::new_err(e.to_string()),
     }
 }
+
+/// Issues a Python `RuntimeWarning`.
+pub(crate) fn warn(py: pyo3::Python<'_>, message: &str) -> pyo3::PyResult<()> {
+    let category = py.get_type::<pyo3::exceptions::PyRuntimeWarning>();
+    let message = std::ffi::CString::new(message.replace('\0', " "))
+        .map_err(|e| value_error(e.to_string()))?;
+    PyErr::warn(py, &category, &message, 1)
+}

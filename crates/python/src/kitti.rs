@@ -4,7 +4,6 @@ use crate::arrays;
 use crate::errors;
 use fd_kitti::{Calibration as KittiCalibration, Camera};
 use numpy::PyArray2;
-use pyo3::exceptions::PyRuntimeWarning;
 use pyo3::prelude::*;
 use std::path::PathBuf;
 
@@ -128,7 +127,7 @@ pub(crate) fn read_velodyne(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_,
         .detach(|| fd_kitti::velodyne::read_bin(&path))
         .map_err(errors::kitti)?;
     if scan.dropped_nonfinite > 0 {
-        warn(
+        errors::warn(
             py,
             &format!(
                 "{}: dropped {} points with non-finite coordinates",
@@ -174,7 +173,7 @@ pub(crate) fn write_depth_png(
         .detach(|| fd_kitti::depth_io::write_depth_png(&path, &map))
         .map_err(errors::kitti)?;
     if report.clamped > 0 {
-        warn(
+        errors::warn(
             py,
             &format!(
                 "{}: {} pixels deeper than {} m clamped to the KITTI PNG maximum",
@@ -185,7 +184,7 @@ pub(crate) fn write_depth_png(
         )?;
     }
     if report.invalidated > 0 {
-        warn(
+        errors::warn(
             py,
             &format!(
                 "{}: {} negative pixels written as 0 (no value)",
@@ -195,14 +194,6 @@ pub(crate) fn write_depth_png(
         )?;
     }
     Ok(())
-}
-
-/// Issues a Python `RuntimeWarning`.
-fn warn(py: Python<'_>, message: &str) -> PyResult<()> {
-    let category = py.get_type::<PyRuntimeWarning>();
-    let message = std::ffi::CString::new(message.replace('\0', " "))
-        .map_err(|e| errors::value_error(e.to_string()))?;
-    PyErr::warn(py, &category, &message, 1)
 }
 
 /// `image_from_velo` and the native image size of a `calib` argument: a [`Calibration`] (camera

@@ -48,7 +48,6 @@ def spoiled(kind: str, good):
         ("dtype", base.astype(np.float64 if base.dtype == np.float32 else np.float32), "must have dtype"),
         ("ndim", base[None], "-D array"),
         ("non-array", base.tolist(), "must be a" if kind == "matrix" else "must be a numpy array"),
-        ("nan", nan, "non-finite"),
         ("big-endian", base.astype(base.dtype.newbyteorder(">")), "must have dtype"),
     ]
     if kind != "matrix":
@@ -60,6 +59,11 @@ def spoiled(kind: str, good):
         cases.append(("shape", np.zeros((4, 4)), "must have shape"))
     if kind == "scan":
         cases.append(("columns", np.zeros((5, 3), np.float32), "must have shape (N, 4)"))
+        # A scan of points that are all NaN has nothing left (a NaN point among others is
+        # dropped with a warning: test_non_finite_scan_points_are_dropped_and_counted).
+        cases.append(("all-nan", np.full((3, 4), np.nan, np.float32), "no finite point"))
+    else:
+        cases.append(("nan", nan, "non-finite"))
     if kind == "map_list":
         return [(d, [v], m) for d, v, m in cases]
     return cases
@@ -103,3 +107,16 @@ def test_read_only_arrays_are_accepted():
     assert np.array_equal(out, fd.gdc(depth(), depth(), P))
     # The result is a fresh array the caller may change.
     assert out.flags.writeable and out.flags.c_contiguous
+
+
+SCAN_CALLS = [(fn, kwargs) for fn, kwargs, arg, kind in CALLS if kind == "scan"]
+
+
+@pytest.mark.parametrize("fn, kwargs", SCAN_CALLS, ids=[f[0].__name__ for f in SCAN_CALLS])
+def test_non_finite_scan_points_are_dropped_and_counted(fn, kwargs):
+    """The CLI's rule: a point with a NaN or infinite coordinate is dropped, and the count said."""
+    good = kwargs["scan"]
+    bad = np.concatenate([good, np.array([[np.nan, 0, 0, 0], [1, np.inf, 0, 0]], np.float32)])
+    with pytest.warns(RuntimeWarning, match=f"scan: dropped 2 of {len(bad)} points with non-finite coordinates"):
+        got = fn(**dict(kwargs, scan=bad))
+    np.testing.assert_array_equal(got, fn(**kwargs))
