@@ -29,7 +29,7 @@ pub fn parse_device(spec: &str) -> Result<Device, NnError> {
             None => return Err(err("expected cpu, cuda or cuda:N".into())),
         },
     };
-    load_cuda_backend().map_err(err)?;
+    load_cuda_backend().map_err(|e| err(e.to_string()))?;
     let available = tch::Cuda::device_count();
     let available = usize::try_from(available).unwrap_or(0);
     if index >= available {
@@ -42,15 +42,37 @@ pub fn parse_device(spec: &str) -> Result<Device, NnError> {
     Ok(Device::Cuda(index))
 }
 
-/// Loads libtorch's CUDA backend once (module docs). `Err` says why it cannot be loaded: a
-/// CPU-only libtorch, or libraries that fail to load.
-pub fn load_cuda_backend() -> Result<(), String> {
-    static LOADED: OnceLock<Result<(), String>> = OnceLock::new();
+/// Why libtorch's CUDA backend is not there.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CudaBackendError {
+    /// The library loaded, yet libtorch reports no CUDA runtime.
+    #[error("{library} loaded but libtorch still has no CUDA backend")]
+    NoBackendAfterLoad {
+        /// The library that was loaded.
+        library: String,
+    },
+    /// No candidate library could be loaded (a CPU-only torch, or missing CUDA libraries).
+    #[error(
+        "this libtorch has no CUDA backend (libtorch_cuda.so could not be loaded: {}); install a CUDA build of torch",
+        .loader_messages.join("; ")
+    )]
+    NotLoadable {
+        /// What the dynamic loader said for each candidate.
+        loader_messages: Vec<String>,
+    },
+    /// This platform's libtorch has no CUDA runtime.
+    #[error("this libtorch has no CUDA backend")]
+    CpuOnly,
+}
+
+/// Loads libtorch's CUDA backend once (module docs); the error says why it cannot be loaded.
+pub fn load_cuda_backend() -> Result<(), CudaBackendError> {
+    static LOADED: OnceLock<Result<(), CudaBackendError>> = OnceLock::new();
     LOADED.get_or_init(load_cuda_library).clone()
 }
 
 #[cfg(unix)]
-fn load_cuda_library() -> Result<(), String> {
+fn load_cuda_library() -> Result<(), CudaBackendError> {
     // No query before the load: libtorch creates its CUDA hooks once, on the first query, and
     // a query made before libtorch_cuda is loaded would disable CUDA for the whole process.
     // The libtorch this crate was built against first, then the loader's search path (the
@@ -73,9 +95,9 @@ fn load_cuda_library() -> Result<(), String> {
             return if tch::utils::has_cudart() {
                 Ok(())
             } else {
-                Err(format!(
-                    "{name} loaded but libtorch still has no CUDA backend"
-                ))
+                Err(CudaBackendError::NoBackendAfterLoad {
+                    library: name.clone(),
+                })
             };
         }
         // SAFETY: dlerror returns NULL or a NUL-terminated message owned by the loader.
@@ -89,19 +111,17 @@ fn load_cuda_library() -> Result<(), String> {
         };
         why.push(msg);
     }
-    Err(format!(
-        "this libtorch has no CUDA backend (libtorch_cuda.so could not be loaded: {}); \
-         install a CUDA build of torch",
-        why.join("; ")
-    ))
+    Err(CudaBackendError::NotLoadable {
+        loader_messages: why,
+    })
 }
 
 #[cfg(not(unix))]
-fn load_cuda_library() -> Result<(), String> {
+fn load_cuda_library() -> Result<(), CudaBackendError> {
     if tch::utils::has_cudart() {
         Ok(())
     } else {
-        Err("this libtorch has no CUDA backend".into())
+        Err(CudaBackendError::CpuOnly)
     }
 }
 
