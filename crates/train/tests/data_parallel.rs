@@ -252,6 +252,30 @@ fn two_ranks_take_the_steps_of_averaged_half_batches() {
     resumed.common.optim.max_steps = Some(STEPS + 2);
     let summary = train(&resumed, &mut |_| ControlFlow::Continue(())).expect("resume");
     assert_eq!((summary.steps, summary.steps_this_run), (STEPS + 2, 2));
+    // Its place in the epoch went on from the samples the two ranks had done.
+    let counters = |dir: &Path| {
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("train_state.json")).unwrap()).unwrap();
+        let n = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"));
+        (n("epoch"), n("batch_in_epoch"), n("world_size"))
+    };
+    let (epoch2, batch2, world2) = counters(&ckpt);
+    assert_eq!(world2, 2);
+    let dataset_len = TrainDataset::from_split_file(
+        KittiRaw::new(&cfg.common.data_dir),
+        &cfg.common.train_split,
+        cfg.common.data.clone(),
+    )
+    .unwrap()
+    .len() as u64;
+    let per_epoch_one_rank = dataset_len / BATCH as u64;
+    let place = epoch2 * per_epoch_one_rank + batch2 * 2 + 2;
+    let last = summary.last_checkpoint.expect("resumed checkpoint");
+    assert_eq!(
+        counters(&last),
+        (place / per_epoch_one_rank, place % per_epoch_one_rank, 1),
+        "two-rank state (epoch {epoch2}, batch {batch2}) of {dataset_len} samples"
+    );
     let log = std::fs::read_to_string(cfg.out_dir.join("log.csv")).unwrap();
     assert_eq!(log.lines().count(), 1 + STEPS as usize + 2, "{log}");
 }

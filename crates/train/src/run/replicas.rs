@@ -55,13 +55,11 @@ impl Replicas {
     }
 
     /// Copies rank 0's weights, buffers, Adam moments and step counters to every rank (at the
-    /// start, and so after a resume that only rank 0 read). A state saved with another world
-    /// size has its place in the epoch converted through the samples it had done.
+    /// start, and so after a resume that only rank 0 read).
     pub(crate) fn sync_start<C>(
         &self,
         opt: &mut Adam,
         state: &mut RunState<C>,
-        batch_size: usize,
     ) -> Result<(), TrainError> {
         let mut everything: Vec<Tensor> = self.params.iter().map(Tensor::shallow_clone).collect();
         everything.extend(self.buffers.iter().map(Tensor::shallow_clone));
@@ -78,18 +76,10 @@ impl Replicas {
         let c = Vec::<i64>::try_from(&counters)?;
         state.step = c[0] as u64;
         state.epoch = c[1] as u64;
+        state.batch_in_epoch = c[2] as u64;
         state.adam_steps = c[3] as u64;
+        state.world_size = (c[4] as u64).max(1);
         opt.steps = state.adam_steps;
-        let saved_world = (c[4] as u64).max(1);
-        let world = self.world_size() as u64;
-        state.batch_in_epoch = if saved_world == world {
-            c[2] as u64
-        } else {
-            // Samples of this epoch already seen, over the new number of ranks' batches.
-            let b = batch_size.max(1) as u64;
-            c[2] as u64 * b * saved_world / (b * world)
-        };
-        state.world_size = world;
         Ok(())
     }
 

@@ -55,6 +55,40 @@ impl<C: Clone + DeserializeOwned> RunState<C> {
     }
 }
 
+impl<C> RunState<C> {
+    /// Goes on with `world_size` ranks from a state saved with its own number: the place in
+    /// the epoch (`batch_in_epoch` counts one rank's batches) is converted through the samples
+    /// already done, whole batches only (a partly done batch is done again).
+    pub(crate) fn continue_with_ranks(&mut self, world_size: usize) {
+        let world = world_size.max(1) as u64;
+        let saved = self.world_size.max(1);
+        if saved != world {
+            self.batch_in_epoch = self.batch_in_epoch * saved / world;
+            self.world_size = world;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn another_number_of_ranks_keeps_the_samples_done() {
+        let mut s = RunState::new(&());
+        s.batch_in_epoch = 5;
+        s.world_size = 2;
+        // Two ranks did 5 batches each: one rank goes on after 10 of its batches.
+        s.continue_with_ranks(1);
+        assert_eq!((s.batch_in_epoch, s.world_size), (10, 1));
+        // Ten batches of one rank are three whole batches of three ranks.
+        s.continue_with_ranks(3);
+        assert_eq!((s.batch_in_epoch, s.world_size), (3, 3));
+        s.continue_with_ranks(3);
+        assert_eq!(s.batch_in_epoch, 3);
+    }
+}
+
 fn one_rank() -> u64 {
     1
 }

@@ -309,9 +309,9 @@ pub(crate) fn run_step_loop<C: Serialize, S: StepStage<C>>(
     let lp = settings;
     let primary = lp.rank == 0;
     if let Some(r) = replicas {
-        r.sync_start(opt, state, lp.batch_size)?;
+        r.sync_start(opt, state)?;
     }
-    state.world_size = lp.world_size as u64;
+    state.continue_with_ranks(lp.world_size);
     let total_steps = lp.total_steps_from(state);
     let mut log = None;
     if primary {
