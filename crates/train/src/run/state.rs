@@ -69,6 +69,10 @@ impl<C> RunState<C> {
     }
 }
 
+fn one_rank() -> u64 {
+    1
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,8 +91,4 @@ mod tests {
         s.continue_with_ranks(3);
         assert_eq!(s.batch_in_epoch, 3);
     }
-}
-
-fn one_rank() -> u64 {
-    1
 }
