@@ -483,14 +483,15 @@ fn refine_with(stage1: &Path, data: &Path, splits: &Path, tmp: &Path) {
 /// and on one image + scan with plain intrinsics; checks the files agree with each other.
 fn infer_with(model: &Path, data: &Path, splits: &Path, tmp: &Path) {
     let out = tmp.join("infer");
-    let msg = ok(&[
+    let test_split = splits.join("test_files.txt");
+    let infer_args = [
         "infer",
         "--model",
         s(model),
         "--data",
         s(data),
         "--split",
-        s(&splits.join("test_files.txt")),
+        s(&test_split),
         "--sample",
         "--threads",
         "1",
@@ -500,7 +501,8 @@ fn infer_with(model: &Path, data: &Path, splits: &Path, tmp: &Path) {
         "--color",
         "--out",
         s(&out),
-    ]);
+    ];
+    let msg = ok(&infer_args);
     assert!(msg.contains("network"), "no stage timings: {msg}");
     let test_frames = fd_kitti::split::read_split(&splits.join("test_files.txt")).unwrap();
     let npys: Vec<_> = std::fs::read_dir(out.join("depth_npy"))
@@ -533,27 +535,7 @@ fn infer_with(model: &Path, data: &Path, splits: &Path, tmp: &Path) {
     std::fs::remove_file(gone).unwrap();
     let mut resumed = 0;
     for k in ["0/2", "1/2"] {
-        let msg = ok(&[
-            "infer",
-            "--model",
-            s(model),
-            "--data",
-            s(data),
-            "--split",
-            s(&splits.join("test_files.txt")),
-            "--sample",
-            "--threads",
-            "1",
-            "--png16",
-            "--npy",
-            "--bin",
-            "--color",
-            "--out",
-            s(&out),
-            "--resume",
-            "--shard",
-            k,
-        ]);
+        let msg = ok(&[&infer_args[..], &["--resume", "--shard", k]].concat());
         let skipped = msg.lines().find(|l| l.contains("already done"));
         if let Some(line) = skipped {
             resumed += line.split(' ').next().unwrap().parse::<usize>().unwrap();

@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::*;
@@ -24,10 +24,9 @@ fn torchrun() -> PathBuf {
     venv
 }
 
-#[test]
-fn torchrun_launches_two_ranks_of_train() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("kitti");
+/// A small synthetic drive under `dir` (10 frames, 384×128).
+fn synth_drive(dir: &Path, seed: &str) -> PathBuf {
+    let data = dir.join("kitti");
     let out = fusiondepth(&[
         "synth",
         "--out",
@@ -35,7 +34,7 @@ fn torchrun_launches_two_ranks_of_train() {
         "--frames",
         "10",
         "--seed",
-        "3",
+        seed,
         "--width",
         "384",
         "--height",
@@ -46,40 +45,52 @@ fn torchrun_launches_two_ranks_of_train() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let run = tmp.path().join("run");
-    let port = free_port().to_string();
+    data
+}
+
+/// `torchrun --no-python --nproc-per-node 2 fusiondepth train` on `data` into `run`: a small
+/// image-only network, one sample per rank and step, one thread each, then `extra`.
+fn torchrun_train(data: &Path, run: &Path, extra: &[&str]) -> Command {
     let split = data.join("splits/synth/train_files.txt");
-    let out = Command::new(torchrun())
-        .args([
-            "--no-python",
-            "--nproc-per-node",
-            "2",
-            "--master-addr",
-            "127.0.0.1",
-            "--master-port",
-            &port,
-            env!("CARGO_BIN_EXE_fusiondepth"),
-            "train",
-            "--data",
-            s(&data),
-            "--split",
-            s(&split),
-            "--out",
-            s(&run),
-            "--size",
-            "192x64",
-            "--fusion",
-            "image-only",
-            "--batch-size",
-            "1",
-            "--max-steps",
-            "2",
-            "--threads",
-            "1",
-            "--workers",
-            "1",
-        ])
-        .env("GLOO_SOCKET_IFNAME", "lo")
+    let mut cmd = Command::new(torchrun());
+    cmd.args([
+        "--no-python",
+        "--nproc-per-node",
+        "2",
+        "--master-addr",
+        "127.0.0.1",
+    ])
+    .args(["--master-port", &free_port().to_string()])
+    .arg(env!("CARGO_BIN_EXE_fusiondepth"))
+    .args([
+        "train",
+        "--data",
+        s(data),
+        "--split",
+        s(&split),
+        "--out",
+        s(run),
+    ])
+    .args([
+        "--size",
+        "192x64",
+        "--fusion",
+        "image-only",
+        "--batch-size",
+        "1",
+    ])
+    .args(["--threads", "1", "--workers", "1"])
+    .args(extra)
+    .env("GLOO_SOCKET_IFNAME", "lo");
+    cmd
+}
+
+#[test]
+fn torchrun_launches_two_ranks_of_train() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = synth_drive(tmp.path(), "3");
+    let run = tmp.path().join("run");
+    let out = torchrun_train(&data, &run, &["--max-steps", "2"])
         .env("FUSIONDEPTH_PROGRESS_SECS", "0")
         .output()
         .expect("run torchrun");
@@ -118,61 +129,10 @@ fn processes_mentioning(needle: &str) -> Vec<u32> {
 #[test]
 fn ctrl_c_on_torchrun_ends_every_rank() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("kitti");
-    let out = fusiondepth(&[
-        "synth",
-        "--out",
-        s(&data),
-        "--frames",
-        "10",
-        "--seed",
-        "4",
-        "--width",
-        "384",
-        "--height",
-        "128",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let data = synth_drive(tmp.path(), "4");
     let run = tmp.path().join("run-ctrl-c");
-    let port = free_port().to_string();
-    let split = data.join("splits/synth/train_files.txt");
-    let mut launcher = Command::new(torchrun())
-        .args([
-            "--no-python",
-            "--nproc-per-node",
-            "2",
-            "--master-addr",
-            "127.0.0.1",
-            "--master-port",
-            &port,
-            env!("CARGO_BIN_EXE_fusiondepth"),
-            "train",
-            "--data",
-            s(&data),
-            "--split",
-            s(&split),
-            "--out",
-            s(&run),
-            "--size",
-            "192x64",
-            "--fusion",
-            "image-only",
-            "--batch-size",
-            "1",
-            "--max-steps",
-            "10000",
-            "--checkpoint-every",
-            "1",
-            "--threads",
-            "1",
-            "--workers",
-            "1",
-        ])
-        .env("GLOO_SOCKET_IFNAME", "lo")
+    let mut launcher = torchrun_train(&data, &run, &["--max-steps", "10000"])
+        .args(["--checkpoint-every", "1"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
