@@ -19,7 +19,10 @@ fn spawn_ranks(test: &str, world: usize) -> Vec<std::process::Child> {
             let mut cmd = Command::new(std::env::current_exe().expect("test binary path"));
             cmd.args(["--exact", test, "--nocapture", "--test-threads=1"])
                 .env(CHILD, "1");
+            // Captured: a rank's test-harness lines would otherwise interleave with the parent's.
             as_rank(&mut cmd, rank, world, port)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
                 .spawn()
                 .expect("start a rank")
         })
@@ -47,7 +50,12 @@ fn collectives_agree_across_two_ranks() {
     if !is_child() {
         let outputs = wait_all(spawn_ranks("collectives_agree_across_two_ranks", 2));
         for (rank, o) in outputs.iter().enumerate() {
-            assert!(o.status.success(), "rank {rank} failed: {:?}", o.status);
+            assert!(
+                o.status.success(),
+                "rank {rank} failed: {:?}\n{}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+            );
         }
         return;
     }
@@ -99,7 +107,12 @@ fn diverged_replicas_name_the_step() {
     if !is_child() {
         let outputs = wait_all(spawn_ranks("diverged_replicas_name_the_step", 2));
         for (rank, o) in outputs.iter().enumerate() {
-            assert!(o.status.success(), "rank {rank} failed: {:?}", o.status);
+            assert!(
+                o.status.success(),
+                "rank {rank} failed: {:?}\n{}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+            );
         }
         return;
     }
@@ -127,7 +140,12 @@ fn a_dead_rank_is_named_by_the_survivor() {
             started.elapsed()
         );
         for (rank, o) in outputs.iter().enumerate() {
-            assert!(o.status.success(), "rank {rank} failed: {:?}", o.status);
+            assert!(
+                o.status.success(),
+                "rank {rank} failed: {:?}\n{}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr)
+            );
         }
         return;
     }
@@ -166,7 +184,12 @@ fn a_hung_rank_is_named_after_the_timeout() {
         let mut hung = hung;
         let _ = hung.kill();
         let _ = hung.wait();
-        assert!(out.status.success(), "rank 0 failed: {:?}", out.status);
+        assert!(
+            out.status.success(),
+            "rank 0 failed: {:?}\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
         return;
     }
     let timeout = Duration::from_secs(4);

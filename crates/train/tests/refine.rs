@@ -472,6 +472,7 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
                 "--test-threads=1",
             ])
             .env(RANK_CONFIG, &config)
+            .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped());
             fd_testutil::ranks::as_rank(&mut cmd, rank, 2, port)
                 .spawn()
