@@ -17,8 +17,6 @@ const FAILURE_REPORT_WAIT: Duration = Duration::from_secs(3);
 /// The collective operations (named in errors).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Collective {
-    /// The rendezvous and group set-up.
-    Init,
     /// `all_reduce`.
     AllReduce,
     /// `broadcast`.
@@ -32,7 +30,6 @@ pub enum Collective {
 impl std::fmt::Display for Collective {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
-            Collective::Init => "rendezvous",
             Collective::AllReduce => "all-reduce",
             Collective::Broadcast => "broadcast",
             Collective::AllGather => "all-gather",
@@ -82,10 +79,11 @@ impl Drop for ProcessGroup {
     }
 }
 
-fn c_string(text: &str, what: &str) -> Result<CString, DistError> {
+/// `text`, from the variable `var`, as a C string.
+fn c_string(text: &str, var: &'static str) -> Result<CString, DistError> {
     CString::new(text).map_err(|_| DistError::Env {
-        var: "MASTER_ADDR",
-        value: format!("{what} {text:?}"),
+        var,
+        value: text.to_owned(),
         rule: "free of NUL bytes",
     })
 }
@@ -101,12 +99,12 @@ impl ProcessGroup {
             port: env.master_port,
             message,
         };
-        let host = c_string(&env.master_addr, "host")?;
+        let host = c_string(&env.master_addr, "MASTER_ADDR")?;
         let (is_server, prefix) = match &env.agent_store_attempt {
             Some(attempt) => (false, format!("/worker/attempt_{attempt}/fusiondepth/")),
             None => (env.rank == 0, "fusiondepth/".to_owned()),
         };
-        let prefix = c_string(&prefix, "store prefix")?;
+        let prefix = c_string(&prefix, "TORCHELASTIC_RESTART_COUNT")?;
         let interfaces = c_string(&env.gloo_interfaces, "GLOO_SOCKET_IFNAME")?;
         let mut err: *mut c_char = std::ptr::null_mut();
         let timeout_ms = i64::try_from(timeout.as_millis()).unwrap_or(i64::MAX);

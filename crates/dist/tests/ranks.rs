@@ -1,39 +1,18 @@
 //! Real multi-process groups on 127.0.0.1: the test binary starts copies of itself as the ranks
 //! (with the variables torchrun would set) and checks what each one saw.
 
-use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use fd_dist::data_parallel::{average_gradients, broadcast_tensors, verify_replicas};
 use fd_dist::{Collective, DistError, ProcessGroup, ReduceOp, WorldEnv};
-use fd_testutil::ranks::{as_rank, free_port};
+use fd_testutil::ranks::{expect_all_succeed, spawn_test_ranks};
 use tch::{Kind, Tensor};
 
 const CHILD: &str = "FD_DIST_TEST_CHILD";
 
-/// Starts `world` copies of this test binary running only `test`, as ranks 0..world.
-fn spawn_ranks(test: &str, world: usize) -> Vec<std::process::Child> {
-    let port = free_port();
-    (0..world)
-        .map(|rank| {
-            let mut cmd = Command::new(std::env::current_exe().expect("test binary path"));
-            cmd.args(["--exact", test, "--nocapture", "--test-threads=1"])
-                .env(CHILD, "1");
-            // Captured: a rank's test-harness lines would otherwise interleave with the parent's.
-            as_rank(&mut cmd, rank, world, port)
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .expect("start a rank")
-        })
-        .collect()
-}
-
-fn wait_all(children: Vec<std::process::Child>) -> Vec<Output> {
-    children
-        .into_iter()
-        .map(|c| c.wait_with_output().expect("wait for a rank"))
-        .collect()
+/// Two copies of this test binary running only `test`, as ranks 0 and 1.
+fn spawn_ranks(test: &str) -> Vec<std::process::Child> {
+    spawn_test_ranks(test, 2, &[(CHILD, std::ffi::OsStr::new("1"))])
 }
 
 fn is_child() -> bool {
@@ -48,15 +27,7 @@ fn group(timeout: Duration) -> ProcessGroup {
 #[test]
 fn collectives_agree_across_two_ranks() {
     if !is_child() {
-        let outputs = wait_all(spawn_ranks("collectives_agree_across_two_ranks", 2));
-        for (rank, o) in outputs.iter().enumerate() {
-            assert!(
-                o.status.success(),
-                "rank {rank} failed: {:?}\n{}",
-                o.status,
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
+        expect_all_succeed(spawn_ranks("collectives_agree_across_two_ranks"));
         return;
     }
     let g = group(Duration::from_secs(60));
@@ -105,15 +76,7 @@ fn collectives_agree_across_two_ranks() {
 #[test]
 fn diverged_replicas_name_the_step() {
     if !is_child() {
-        let outputs = wait_all(spawn_ranks("diverged_replicas_name_the_step", 2));
-        for (rank, o) in outputs.iter().enumerate() {
-            assert!(
-                o.status.success(),
-                "rank {rank} failed: {:?}\n{}",
-                o.status,
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
+        expect_all_succeed(spawn_ranks("diverged_replicas_name_the_step"));
         return;
     }
     let g = group(Duration::from_secs(60));
@@ -133,20 +96,12 @@ fn diverged_replicas_name_the_step() {
 fn a_dead_rank_is_named_by_the_survivor() {
     if !is_child() {
         let started = Instant::now();
-        let outputs = wait_all(spawn_ranks("a_dead_rank_is_named_by_the_survivor", 2));
+        expect_all_succeed(spawn_ranks("a_dead_rank_is_named_by_the_survivor"));
         assert!(
             started.elapsed() < Duration::from_secs(50),
             "took {:?}",
             started.elapsed()
         );
-        for (rank, o) in outputs.iter().enumerate() {
-            assert!(
-                o.status.success(),
-                "rank {rank} failed: {:?}\n{}",
-                o.status,
-                String::from_utf8_lossy(&o.stderr)
-            );
-        }
         return;
     }
     let timeout = Duration::from_secs(40);
@@ -177,19 +132,14 @@ fn a_dead_rank_is_named_by_the_survivor() {
 #[test]
 fn a_hung_rank_is_named_after_the_timeout() {
     if !is_child() {
-        let mut children = spawn_ranks("a_hung_rank_is_named_after_the_timeout", 2);
-        let hung = children.pop().expect("rank 1");
-        let survivor = children.pop().expect("rank 0");
-        let out = survivor.wait_with_output().expect("rank 0");
-        let mut hung = hung;
+        let mut children = spawn_ranks("a_hung_rank_is_named_after_the_timeout");
+        let mut hung = children.pop().expect("rank 1");
+        let result = std::panic::catch_unwind(|| expect_all_succeed(children));
         let _ = hung.kill();
         let _ = hung.wait();
-        assert!(
-            out.status.success(),
-            "rank 0 failed: {:?}\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        );
+        if let Err(panic) = result {
+            std::panic::resume_unwind(panic);
+        }
         return;
     }
     let timeout = Duration::from_secs(4);

@@ -11,13 +11,13 @@ mod common;
 use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 use common::synth;
 use fd_kitti::KittiRaw;
 use fd_nn::{Fusion, FusionModel};
-use fd_testutil::ranks::{as_rank, free_port};
+use fd_testutil::ranks::spawn_test_ranks;
 use fd_testutil::spread::MARGIN;
 use fd_train::adam::{trainable, Adam};
 use fd_train::data::{build_batch, shard_batches, TrainDataset};
@@ -39,20 +39,14 @@ const STEPS: u64 = 3;
 fn spawn_ranks(test: &str, world: usize, cfg: &RunConfig, mode: &str, dir: &Path) -> Vec<Child> {
     let path = dir.join(format!("{test}.json"));
     std::fs::write(&path, serde_json::to_vec(cfg).expect("config JSON")).expect("write config");
-    let port = free_port();
-    (0..world)
-        .map(|rank| {
-            let mut cmd = Command::new(std::env::current_exe().expect("test binary path"));
-            cmd.args(["--exact", test, "--nocapture", "--test-threads=1"])
-                .env(CHILD_MODE, mode)
-                .env(CHILD_CONFIG, &path);
-            as_rank(&mut cmd, rank, world, port)
-                .stdout(std::process::Stdio::piped())
-                .stderr(std::process::Stdio::piped())
-                .spawn()
-                .expect("start a rank")
-        })
-        .collect()
+    spawn_test_ranks(
+        test,
+        world,
+        &[
+            (CHILD_MODE, std::ffi::OsStr::new(mode)),
+            (CHILD_CONFIG, path.as_os_str()),
+        ],
+    )
 }
 
 /// In a rank process: trains as told and exits; returns false in the test process itself.

@@ -462,28 +462,11 @@ fn interrupted_stage2_resumes_to_the_same_weights() {
     ddp.common.dist_timeout_s = 60;
     let config = s.root.join("ddp.json");
     std::fs::write(&config, serde_json::to_vec(&ddp).unwrap()).unwrap();
-    let port = fd_testutil::ranks::free_port();
-    let ranks: Vec<_> = (0..2)
-        .map(|rank| {
-            let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
-            cmd.args([
-                "--exact",
-                "interrupted_stage2_resumes_to_the_same_weights",
-                "--test-threads=1",
-            ])
-            .env(RANK_CONFIG, &config)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped());
-            fd_testutil::ranks::as_rank(&mut cmd, rank, 2, port)
-                .spawn()
-                .unwrap()
-        })
-        .collect();
-    for (rank, child) in ranks.into_iter().enumerate() {
-        let out = child.wait_with_output().unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "stage-2 rank {rank}: {err}");
-    }
+    fd_testutil::ranks::expect_all_succeed(fd_testutil::ranks::spawn_test_ranks(
+        "interrupted_stage2_resumes_to_the_same_weights",
+        2,
+        &[(RANK_CONFIG, config.as_os_str())],
+    ));
     let ckpt = latest_checkpoint(&ddp.out_dir).expect("rank 0's stage-2 checkpoint");
     let state = std::fs::read_to_string(ckpt.join("train_state.json")).unwrap();
     assert!(
